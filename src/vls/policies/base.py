@@ -85,7 +85,8 @@ class DenoisingPolicy(Protocol):
         """Forward-noise a sample at level i + 1 back to level i (inner MCMC)."""
         ...
 
-    def sample(self, condition: Any, batch: int = 1, generator: torch.Generator | None = None) -> Tensor:
+    def sample(self, condition: Any, batch: int = 1,
+               generator: torch.Generator | None = None) -> Tensor:
         """The unsteered sampler, exactly what a user of the policy runs: `[B, T, D]`."""
         ...
 

@@ -52,7 +52,8 @@ class DiffusionPolicy:
     def __init__(self, network: DenoiserNetwork, scheduler: DDPMScheduler | DDIMScheduler,
                  num_steps: int, horizon: int, action_dim: int, eta: float = 0.0) -> None:
         if not isinstance(scheduler, DDPMScheduler | DDIMScheduler):
-            raise PolicyError(f"scheduler must be DDPMScheduler or DDIMScheduler, got {type(scheduler)}")
+            raise PolicyError("scheduler must be a DDPMScheduler or DDIMScheduler, "
+                              f"got {type(scheduler).__name__}")
         if scheduler.config.prediction_type != "epsilon":
             raise PolicyError("DiffusionPolicy expects an epsilon-prediction scheduler")
         if isinstance(scheduler, DDPMScheduler) and eta != 0.0:

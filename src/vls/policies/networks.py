@@ -7,6 +7,7 @@ bias per channel) by an embedding of the denoising time and the observation cond
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -62,11 +63,10 @@ class TemporalConvDenoiser(nn.Module):
         film_dim = emb_dim + cond_dim
         widths = [action_dim, *channels]
         self.down = nn.ModuleList(FiLMResBlock(a, b, film_dim, kernel)
-                                  for a, b in zip(widths[:-1], widths[1:], strict=True))
+                                  for a, b in itertools.pairwise(widths))
         self.mid = FiLMResBlock(channels[-1], channels[-1], film_dim, kernel)
-        self.up = nn.ModuleList(FiLMResBlock(2 * b, a, film_dim, kernel)
-                                for a, b in zip(channels[:-1][::-1], channels[1:][::-1],
-                                                strict=True))
+        self.up = nn.ModuleList(FiLMResBlock(2 * hi, lo, film_dim, kernel)
+                                for hi, lo in itertools.pairwise(channels[::-1]))
         self.out = nn.Conv1d(channels[0], action_dim, 1)
 
     def encode(self, observation: Any) -> Tensor | None:

@@ -69,7 +69,7 @@ class SteeringConfig:
         for key, choices in _CHOICES.items():
             need(getattr(self, key) in choices,
                  f"{key} must be one of {choices}, got {getattr(self, key)!r}")
-        need(isinstance(self.particles, int) and self.particles >= 1,
+        need(_integer(self.particles) and self.particles >= 1,
              f"particles must be an integer >= 1, got {self.particles!r}")
         for key in ("guidance_scale", "repulsion_scale", "fk_lambda"):
             need(_finite_number(getattr(self, key)) and getattr(self, key) >= 0,
@@ -82,9 +82,9 @@ class SteeringConfig:
             need(isinstance(w, tuple) and len(w) == 2 and all(_finite_number(v) for v in w)
                  and 0.0 <= w[0] <= w[1] <= 1.0,
                  f"{key} must be (start, end) with 0 <= start <= end <= 1, got {w!r}")
-        need(self.mcmc_steps is None or (isinstance(self.mcmc_steps, int) and self.mcmc_steps >= 1),
+        need(self.mcmc_steps is None or (_integer(self.mcmc_steps) and self.mcmc_steps >= 1),
              f"mcmc_steps must be None or an integer >= 1, got {self.mcmc_steps!r}")
-        need(isinstance(self.fk_interval, int) and self.fk_interval >= 0,
+        need(_integer(self.fk_interval) and self.fk_interval >= 0,
              f"fk_interval must be an integer >= 0, got {self.fk_interval!r}")
         need(_finite_number(self.fk_ess_threshold) and 0.0 <= self.fk_ess_threshold <= 1.0,
              "fk_ess_threshold must be in [0, 1]")
@@ -117,6 +117,10 @@ class SteeringConfig:
         if self.mcmc_steps is not None:
             return self.mcmc_steps
         return 4 if time_convention.startswith("diffusion") else 1
+
+
+def _integer(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def _finite_number(v: Any) -> bool:

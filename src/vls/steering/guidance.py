@@ -88,14 +88,14 @@ def evaluate(policy: DenoisingPolicy, x: Tensor, i: int, condition: Any, reward:
     if want_grad and config.backprop_denoiser:
         with torch.enable_grad():
             xl = x.detach().requires_grad_(True)
-            out = policy.denoise(xl, i, condition)
+            out = _checked(policy.denoise(xl, i, condition), where)
             x0 = policy.predict_x0(xl, out, i)
             r = call_reward(reward, x0, config.nonfinite, where)
             g = _grad(r, xl, where)
         out, x0, r = out.detach(), x0.detach(), r.detach()
     else:
         with torch.no_grad():
-            out = policy.denoise(x, i, condition)
+            out = _checked(policy.denoise(x, i, condition), where)
             x0 = policy.predict_x0(x, out, i)
         g = None
         if want_grad:
@@ -109,12 +109,16 @@ def evaluate(policy: DenoisingPolicy, x: Tensor, i: int, condition: Any, reward:
         if r is None:
             with torch.no_grad():
                 r = call_reward(reward, x0, config.nonfinite, where)
-    if not torch.isfinite(out).all():
-        raise SteeringError(f"the denoiser returned NaN/Inf {where}")
     if g is None:
         return Evaluation(out, x0, r, None, 0.0, 0)
     g, rms, bad = safe_gradient(g, config.grad_norm, config.grad_clip)
     return Evaluation(out, x0, r, g, rms, bad)
+
+
+def _checked(out: Tensor, where: str) -> Tensor:
+    if not torch.isfinite(out).all():
+        raise SteeringError(f"the denoiser returned NaN/Inf {where}")
+    return out
 
 
 def _grad(r: Tensor, leaf: Tensor, where: str) -> Tensor:
