@@ -2,15 +2,16 @@
 
 Per chunk, B particles start from noise; at each level i of the policy's N steps:
 
-  for m = 1..M (inner MCMC, only where guidance is on; M = 1 elsewhere):
+  update(x_i):                                    one guided step to level i + 1
       out   = denoiser(x_i)                       one call for the whole batch
       g     = grad R at x0_hat (or x_i)           guidance.evaluate
-      (last m) FK: log w += lam_fk * phi(R(x0_hat)); resample on schedule / low ESS
       out   = guide(out, g, lambda)               eps - lambda sqrt(1-abar) g  |  v - lambda g
       out   = guide(out, g_rep, lambda_rep)       repulsion, early window only
       x'    = step(x_i, out)                      the policy's own scheduler / Euler update
-      m < M: x_i = renoise(x')                    back to level i (ITPS stochastic sampling)
-  x_{i+1} = x'
+  x_i = refine_level(x_i)                         M - 1 cycles of update + renoise (inner MCMC,
+                                                  only where guidance is on)
+  FK: log w += lam_fk * phi(R(x0_hat(x_i))); resample x_i on schedule / low ESS
+  x_{i+1} = update(x_i)                           the M-th update, reusing FK's denoiser call
 
 then the final rewards R(x_N), a last FK update, and the selection of one chunk. With guidance,
 repulsion, MCMC and FK all off the loop makes exactly the calls of `policy.sample` in the same
@@ -30,7 +31,8 @@ from vls.policies.base import DenoisingPolicy
 from vls.steering.config import SteeringConfig
 from vls.steering.errors import SteeringError
 from vls.steering.fk import FKState, effective_sample_size, normalized_weights, resample_indices
-from vls.steering.guidance import Reward, call_reward, evaluate
+from vls.steering.guidance import Evaluation, Reward, call_reward, evaluate
+from vls.steering.mcmc import refine_level
 from vls.steering.repulsion import mean_pairwise_distance, repulsion_gradient
 
 
@@ -110,30 +112,36 @@ def steer(policy: DenoisingPolicy, condition: Any, reward: Reward, config: Steer
         guided = guided_levels[i]
         repel = config.repulsion_scale > 0 and b > 1 and in_window(i / n, config.repulsion_window)
         inner = mcmc if guided else 1
-        for m in range(inner):
-            ev = evaluate(policy, x, i, condition, reward, config, want_grad=guided)
-            calls += 1
-            last = m == inner - 1
-            ess, resampled = float(b), False
-            if last and use_fk:
-                fk.update(ev.reward, config.fk_potential, config.fk_lambda)
-                ess = effective_sample_size(fk.log_w)
-                due = config.fk_interval > 0 and (i + 1) % config.fk_interval == 0
-                if due or ess < config.fk_ess_threshold * b:
-                    idx = resample_indices(fk.log_w, config.fk_resampler, generator)
-                    fk.reindex(idx)
-                    x, ev = x[idx], _reindex(ev, idx)
-                    resampled = True
+
+        def update(x: Tensor, ev=None, i=i, guided=guided, repel=repel) -> Tensor:
+            """One guided step from level i to i + 1 (one denoiser call unless ev is given)."""
+            nonlocal calls
+            if ev is None:
+                ev = evaluate(policy, x, i, condition, reward, config, want_grad=guided)
+                calls += 1
             out = ev.output
-            if guided:
+            if guided:  # eps - lambda sqrt(1 - abar) g  |  v - lambda g
                 out = policy.guide(x, out, ev.grad, lam, i)
-            if repel:
+            if repel:  # the same equation with the repulsion direction, early steps only
                 out = policy.guide(x, out, repulsion_gradient(x, config.repulsion_eps),
                                    config.repulsion_scale, i)
             with torch.no_grad():
-                x_next = policy.step(x, out, i, generator)
-                if not last:
-                    x = policy.renoise(x_next, i, generator)
+                return policy.step(x, out, i, generator)
+
+        x = refine_level(policy, x, i, inner, update, generator)
+        ev = evaluate(policy, x, i, condition, reward, config, want_grad=guided)
+        calls += 1
+        ess, resampled = float(b), False
+        if use_fk:
+            fk.update(ev.reward, config.fk_potential, config.fk_lambda)
+            ess = effective_sample_size(fk.log_w)
+            due = config.fk_interval > 0 and (i + 1) % config.fk_interval == 0
+            if due or ess < config.fk_ess_threshold * b:
+                idx = resample_indices(fk.log_w, config.fk_resampler, generator)
+                fk.reindex(idx)
+                x, ev = x[idx], _reindex(ev, idx)
+                resampled = True
+        x_next = update(x, ev)
         trace.append(StepTrace(
             step=i, reward_mean=float(ev.reward.mean()), reward_min=float(ev.reward.min()),
             reward_max=float(ev.reward.max()), ess=ess, resampled=resampled,
@@ -153,7 +161,7 @@ def steer(policy: DenoisingPolicy, condition: Any, reward: Reward, config: Steer
                           denoiser_calls=calls, seconds=time.perf_counter() - t0, trace=trace)
 
 
-def _reindex(ev, idx: Tensor):
+def _reindex(ev: Evaluation, idx: Tensor) -> Evaluation:
     ev.output, ev.x0_hat, ev.reward = ev.output[idx], ev.x0_hat[idx], ev.reward[idx]
     if ev.grad is not None:
         ev.grad = ev.grad[idx]

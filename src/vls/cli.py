@@ -1,0 +1,68 @@
+"""The `vls` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _bench_steering(args: argparse.Namespace) -> int:
+    from vls.evaluation import bench_steering
+
+    results = bench_steering.run(repeats=args.repeats, warmup=args.warmup,
+                                 progress=not args.json and sys.stderr.isatty())
+    if args.plot:
+        results["plots"] = bench_steering.trace_plots(args.plot)
+    if args.json:
+        print(json.dumps(results))
+    else:
+        print(bench_steering.format_table(results))
+        for path in results.get("plots", []):
+            print(f"trace plot: {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vls", description="Vision-Language Steering of frozen diffusion and flow policies.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    bench = sub.add_parser("bench", help="performance benchmarks")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    steering = bench_sub.add_parser(
+        "steering", help="per-chunk latency of the unsteered and steered samplers (DDIM, flow)")
+    steering.add_argument("--json", action="store_true", help="print one JSON object")
+    steering.add_argument("--repeats", type=_positive, default=20,
+                          help="timed chunks per measurement (median reported; default 20)")
+    steering.add_argument("--warmup", type=_non_negative, default=3,
+                          help="untimed chunks first (default 3)")
+    steering.add_argument("--plot", metavar="DIR",
+                          help="also draw one steered chunk's trace per sampler to DIR/*.png")
+    steering.set_defaults(func=_bench_steering)
+    return parser
+
+
+def _positive(text: str) -> int:
+    value = _non_negative(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

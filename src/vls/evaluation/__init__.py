@@ -1,0 +1,1 @@
+"""Benchmarks and, later, the evaluation harness (methods, baselines, ablations, reports)."""
