@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -9,6 +12,16 @@ from vls.policies import DiffusionPolicy, FlowMatchingPolicy, make_scheduler
 from vls.policies.networks import TemporalConvDenoiser
 
 T, D = 8, 3
+
+
+def pytest_collection_modifyitems(config, items):
+    """Skip `gpu` tests without CUDA and `weights` tests without VLS_WEIGHTS_DIR on disk."""
+    weights = os.environ.get("VLS_WEIGHTS_DIR")
+    for item in items:
+        if "gpu" in item.keywords and not torch.cuda.is_available():
+            item.add_marker(pytest.mark.skip(reason="needs a CUDA device"))
+        if "weights" in item.keywords and not (weights and Path(weights).is_dir()):
+            item.add_marker(pytest.mark.skip(reason="needs pretrained weights in VLS_WEIGHTS_DIR"))
 SAMPLERS = ["ddpm", "ddim", "ddim-eta", "flow", "flow-eta"]
 
 

@@ -74,3 +74,19 @@ def test_bad_arguments():
         FlowMatchingPolicy(net, 0, T, D)
     with pytest.raises(PolicyError):
         FlowMatchingPolicy(net, 5, T, D, eta=1.5)
+
+
+def test_stochastic_step_injects_the_stated_noise():
+    """eta = 1: the injected noise has the posterior's sd sigma = t' sqrt(1 - r^2)."""
+    policy = FlowMatchingPolicy(make_policy("flow").network, 6, T, D, eta=1.0)
+    i = 2
+    t, t_next = policy.t(i), policy.t(i + 1)
+    r = ((1 - t) * t_next) / ((1 - t_next) * t)
+    sigma = t_next * (1 - r**2) ** 0.5
+    x, v = torch.randn(1, T, D).expand(20000, T, D), torch.randn(1, T, D).expand(20000, T, D)
+    y = policy.step(x, v, i, gen(0))
+    assert abs(y.std(dim=0).mean().item() - sigma) < 0.01
+    # the mean is the deterministic part: alpha' x0_hat + sqrt(t'^2 - sigma^2) eps_hat
+    x0, eps = x[0] - t * v[0], x[0] + (1 - t) * v[0]
+    mean = (1 - t_next) * x0 + (t_next**2 - sigma**2) ** 0.5 * eps
+    assert torch.allclose(y.mean(dim=0), mean, atol=0.03)
