@@ -41,3 +41,14 @@ def test_sinusoidal_embedding_golden():
     expected = torch.tensor([[0.0, 0.0, 1.0, 1.0],
                              [0.8414710, 0.0099998, 0.5403023, 0.99995]])
     assert torch.allclose(e, expected, atol=1e-5)
+
+
+def test_policies_implement_the_protocol():
+    from tests.conftest import SAMPLERS, make_policy
+    from vls.policies import DenoisingPolicy
+
+    for kind in SAMPLERS:
+        policy = make_policy(kind)
+        assert isinstance(policy, DenoisingPolicy)
+        assert policy.time_convention == ("flow-pi0" if kind.startswith("flow")
+                                          else "diffusion-epsilon")

@@ -94,5 +94,7 @@ def test_bad_shapes_and_counts():
         steer(policy, torch.zeros(3, 4), reach_reward(), CFG.replace(fk=False), gen(0))
     with pytest.raises(ValueError, match="4 features"):
         policy.encode(torch.zeros(5))
+    with pytest.raises(SteeringError, match="DenoisingPolicy"):
+        steer(policy.network, None, reach_reward(), CFG, gen(0))
     with pytest.raises(SteeringError, match="SteeringConfig"):
         steer(policy, None, reach_reward(), {"particles": 4}, gen(0))

@@ -88,6 +88,9 @@ def steer(policy: DenoisingPolicy, condition: Any, reward: Reward, config: Steer
     `reward(chunk [B, T, D]) -> [B]` in [0, 1]. `guidance_scale` overrides `config.guidance_scale`
     (the controller's per-chunk lambda_t).
     """
+    if not isinstance(policy, DenoisingPolicy):
+        raise SteeringError(f"{type(policy).__name__} does not implement the DenoisingPolicy "
+                            "protocol (vls.policies.base)")
     if not isinstance(config, SteeringConfig):
         raise SteeringError(f"config must be a SteeringConfig, got {type(config).__name__}")
     lam = config.guidance_scale if guidance_scale is None else guidance_scale
@@ -113,12 +116,9 @@ def steer(policy: DenoisingPolicy, condition: Any, reward: Reward, config: Steer
         repel = config.repulsion_scale > 0 and b > 1 and in_window(i / n, config.repulsion_window)
         inner = mcmc if guided else 1
 
-        def update(x: Tensor, ev=None, i=i, guided=guided, repel=repel) -> Tensor:
-            """One guided step from level i to i + 1 (one denoiser call unless ev is given)."""
-            nonlocal calls
-            if ev is None:
-                ev = evaluate(policy, x, i, condition, reward, config, want_grad=guided)
-                calls += 1
+        def guided_step(x: Tensor, ev: Evaluation, i: int = i, guided: bool = guided,
+                        repel: bool = repel) -> Tensor:
+            """One guided update from level i to i + 1, given x's denoiser evaluation."""
             out = ev.output
             if guided:  # eps - lambda sqrt(1 - abar) g  |  v - lambda g
                 out = policy.guide(x, out, ev.grad, lam, i)
@@ -128,9 +128,12 @@ def steer(policy: DenoisingPolicy, condition: Any, reward: Reward, config: Steer
             with torch.no_grad():
                 return policy.step(x, out, i, generator)
 
-        x = refine_level(policy, x, i, inner, update, generator)
-        ev = evaluate(policy, x, i, condition, reward, config, want_grad=guided)
-        calls += 1
+        def evaluate_at(x: Tensor, i: int = i, guided: bool = guided) -> Evaluation:
+            return evaluate(policy, x, i, condition, reward, config, want_grad=guided)
+
+        x = refine_level(policy, x, i, inner, lambda v: guided_step(v, evaluate_at(v)), generator)
+        ev = evaluate_at(x)  # the last update's denoiser call, shared with FK
+        calls += inner
         ess, resampled = float(b), False
         if use_fk:
             fk.update(ev.reward, config.fk_potential, config.fk_lambda)
@@ -141,7 +144,7 @@ def steer(policy: DenoisingPolicy, condition: Any, reward: Reward, config: Steer
                 fk.reindex(idx)
                 x, ev = x[idx], _reindex(ev, idx)
                 resampled = True
-        x_next = update(x, ev)
+        x_next = guided_step(x, ev)
         trace.append(StepTrace(
             step=i, reward_mean=float(ev.reward.mean()), reward_min=float(ev.reward.min()),
             reward_max=float(ev.reward.max()), ess=ess, resampled=resampled,
