@@ -23,6 +23,22 @@ def _bench_steering(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rewards_check(args: argparse.Namespace) -> int:
+    from vls.rewards.cli import check_file
+
+    ok, message = check_file(args.file, horizon=args.horizon)
+    print(message, file=sys.stdout if ok else sys.stderr)
+    return 0 if ok else 1
+
+
+def _rewards_compile(args: argparse.Namespace) -> int:
+    from vls.rewards.cli import compile_to_json
+
+    ok, text = compile_to_json(args.instruction, args.keypoints, horizon=args.horizon)
+    print(text, file=sys.stdout if ok else sys.stderr)
+    return 0 if ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vls", description="Vision-Language Steering of frozen diffusion and flow policies.")
@@ -39,6 +55,21 @@ def build_parser() -> argparse.ArgumentParser:
     steering.add_argument("--plot", metavar="DIR",
                           help="also draw one steered chunk's trace per sampler to DIR/*.png")
     steering.set_defaults(func=_bench_steering)
+
+    rewards = sub.add_parser("rewards", help="reward programs: validate and compile")
+    rewards_sub = rewards.add_subparsers(dest="rewards", required=True)
+    check = rewards_sub.add_parser(
+        "check", help="validate a reward program (.json) or one reward function (.py)")
+    check.add_argument("file")
+    check.add_argument("--horizon", type=_positive, default=16, help="chunk length T (16)")
+    check.set_defaults(func=_rewards_check)
+    comp = rewards_sub.add_parser(
+        "compile", help="the offline compiler: instruction + keypoints -> program JSON")
+    comp.add_argument("instruction")
+    comp.add_argument("--keypoints", required=True,
+                      help='JSON: [{"id": 0, "label": "red cube", "xyz": [x, y, z]}, ...]')
+    comp.add_argument("--horizon", type=_positive, default=16, help="chunk length T (16)")
+    comp.set_defaults(func=_rewards_compile)
     return parser
 
 

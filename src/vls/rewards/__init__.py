@@ -1,0 +1,21 @@
+"""Reward programs: trajectory decoding, differentiable primitives, the sandbox, the compiler."""
+
+from vls.rewards.decoding import AbsoluteEEF, DeltaEEF, JointSpace, Normalizer, Trajectory
+from vls.rewards.program import Keypoint, RewardProgram, Stage, compile_program, parse_program
+from vls.rewards.sandbox import RewardProgramError, SandboxedFunction, check_source
+
+__all__ = [
+    "AbsoluteEEF",
+    "DeltaEEF",
+    "JointSpace",
+    "Keypoint",
+    "Normalizer",
+    "RewardProgram",
+    "RewardProgramError",
+    "SandboxedFunction",
+    "Stage",
+    "Trajectory",
+    "check_source",
+    "compile_program",
+    "parse_program",
+]

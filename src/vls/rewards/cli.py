@@ -1,0 +1,65 @@
+"""What `vls rewards check` and `vls rewards compile` do, as functions returning (ok, text).
+
+Neither ever lets an exception out: every failure becomes a one-line reason.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from vls.rewards.compiler import compile_instruction
+from vls.rewards.contained import check_behaviour
+from vls.rewards.program import compile_program, parse_keypoints
+from vls.rewards.sandbox import RewardProgramError, SandboxedFunction
+
+MAX_FILE_BYTES = 1_000_000
+# Keypoints for checking a lone .py reward: a small tabletop scene, metres.
+DEFAULT_KEYPOINTS = [[-0.1, 0.6, 0.02], [0.1, 0.6, 0.02], [0.0, 0.7, 0.02], [0.2, 0.55, 0.1]]
+
+
+def _read(path: str) -> str:
+    p = Path(path)
+    if not p.is_file():
+        raise RewardProgramError(f"{path}: no such file")
+    if p.stat().st_size > MAX_FILE_BYTES:
+        raise RewardProgramError(f"{path}: larger than {MAX_FILE_BYTES} bytes")
+    try:
+        return p.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise RewardProgramError(f"{path}: not UTF-8 text") from None
+
+
+def check_file(path: str, horizon: int = 16) -> tuple[bool, str]:
+    try:
+        text = _read(path)
+        if path.endswith(".py"):
+            import torch
+
+            SandboxedFunction(text)
+            check_behaviour(text, torch.tensor(DEFAULT_KEYPOINTS), horizon)
+            return True, f"{path}: valid reward function"
+        program = compile_program(text, horizon=horizon)
+        names = ", ".join(s.name for s in program.stages)
+        return True, (f"{path}: valid program, {len(program.stages)} stage(s) ({names}), "
+                      f"{len(program.keypoints)} keypoint(s), task {program.task!r}")
+    except RewardProgramError as e:
+        return False, f"{path}: invalid: {e}"
+    except Exception as e:  # never a traceback
+        return False, f"{path}: invalid: {type(e).__name__}: {e}"
+
+
+def compile_to_json(instruction: str, keypoints_path: str, horizon: int = 16) -> tuple[bool, str]:
+    try:
+        try:
+            data = json.loads(_read(keypoints_path))
+        except json.JSONDecodeError as e:
+            raise RewardProgramError(f"{keypoints_path}: not valid JSON: {e.msg}") from None
+        if isinstance(data, dict) and "keypoints" in data:
+            data = data["keypoints"]
+        program = compile_instruction(instruction, parse_keypoints(data), horizon=horizon)
+        return True, program.to_json()
+    except RewardProgramError as e:
+        return False, f"error: {e}"
+    except Exception as e:
+        return False, f"error: {type(e).__name__}: {e}"

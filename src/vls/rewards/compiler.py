@@ -1,0 +1,257 @@
+"""The offline reward compiler: instruction + keypoint table -> RewardProgram, no model needed.
+
+It stands in for the VLM in the embedded default. It recognises a fixed set of task forms
+(`UNDERSTOOD`), resolves the objects they name against the keypoint labels (by label words,
+colour, or a relation: "left of", "right of", "nearest to", "leftmost", ...), and writes each
+stage as reward source in the program format, which then goes through the same validator as
+model-written code.
+
+World frame (Meta-World's): left = -x, right = +x, forward / away = +y, backward / towards the
+robot = -y, up = +z. Distances are metres. "flip" / "toggle" a switch or lever moves it up.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from vls.rewards.program import Keypoint, RewardProgram, compile_program
+from vls.rewards.sandbox import RewardProgramError
+
+UNDERSTOOD = (
+    "reach / touch / go to X",
+    "push / slide X left | right | forward | backward",
+    "lift / pick up / raise X",
+    "pick X and place it on | in Y;  put / place / stack X on | in Y",
+    "open / close the drawer",
+    "slide the window | door left | right",
+    "press / push / hit the button",
+    "flip / toggle / turn on | off the switch | lever;  move the switch | lever up | down",
+)
+
+DIRECTIONS = {"left": (-1.0, 0.0, 0.0), "right": (1.0, 0.0, 0.0), "forward": (0.0, 1.0, 0.0),
+              "away": (0.0, 1.0, 0.0), "backward": (0.0, -1.0, 0.0), "back": (0.0, -1.0, 0.0),
+              "toward": (0.0, -1.0, 0.0), "up": (0.0, 0.0, 1.0), "down": (0.0, 0.0, -1.0)}
+COLOURS = ("red", "blue", "pink", "green", "yellow", "orange", "purple", "black", "white", "grey")
+SYNONYMS = {"block": "cube", "box": "cube", "brick": "cube", "puck": "puck", "light": "switch",
+            "toggle": "switch", "knob": "handle", "bin": "bowl", "container": "bowl",
+            "sliding": "window", "slider": "window"}
+STOP = {"the", "a", "an", "it", "that", "this", "one", "of", "to", "please", "object"}
+
+
+class CompileError(RewardProgramError):
+    """The instruction or keypoint table cannot be compiled; the message lists what is known."""
+
+
+@dataclass(frozen=True)
+class _Stage:
+    name: str
+    body: str  # the `return ...` expression
+    gripper: str | None = None
+
+
+def _words(text: str) -> list[str]:
+    return [SYNONYMS.get(w, w) for w in re.findall(r"[a-z]+", text.lower())
+            if w not in STOP]
+
+
+def _vec(v: Sequence[float]) -> str:
+    return "torch.tensor([" + ", ".join(f"{x:.3f}" for x in v) + "])"
+
+
+class _Scene:
+    def __init__(self, keypoints: Sequence[Keypoint]) -> None:
+        self.kps = list(keypoints)
+
+    def labels(self) -> str:
+        return ", ".join(repr(k.label) for k in self.kps)
+
+    def matches(self, phrase: str) -> list[Keypoint]:
+        """Keypoints whose label shares the most words with the phrase (all colour words must
+        agree)."""
+        want = set(_words(phrase))
+        if not want:
+            return []
+        scored = []
+        for k in self.kps:
+            have = set(_words(k.label))
+            colours = want & set(COLOURS)
+            if colours and not colours <= have:
+                continue
+            score = len(want & have)
+            if score:
+                scored.append((score, k))
+        if not scored:
+            return []
+        best = max(s for s, _ in scored)
+        return [k for s, k in scored if s == best]
+
+    def resolve(self, phrase: str) -> Keypoint:
+        phrase = phrase.strip().lower()
+        m = re.match(r"(?:the\s+)?(leftmost|rightmost|frontmost|farthest|nearest|closest)\s+(.+)",
+                     phrase)
+        if m:
+            cands = self._need(m.group(2))
+            axis, sign = {"leftmost": (0, -1), "rightmost": (0, 1), "frontmost": (1, -1),
+                          "farthest": (1, 1), "nearest": (1, -1), "closest": (1, -1)}[m.group(1)]
+            return max(cands, key=lambda k: sign * k.xyz[axis])
+        m = re.match(r"(.+?)\s+(left of|right of|in front of|behind|nearest to|closest to|"
+                     r"next to|near)\s+(.+)", phrase)
+        if m:
+            cands = self._need(m.group(1))
+            ref = self.resolve(m.group(3))
+            cands = [k for k in cands if k.id != ref.id]
+            rel = m.group(2)
+            keep = {"left of": lambda k: k.xyz[0] < ref.xyz[0],
+                    "right of": lambda k: k.xyz[0] > ref.xyz[0],
+                    "in front of": lambda k: k.xyz[1] < ref.xyz[1],
+                    "behind": lambda k: k.xyz[1] > ref.xyz[1]}.get(rel, lambda k: True)
+            cands = [k for k in cands if keep(k)]
+            if not cands:
+                raise CompileError(f"no {m.group(1)!r} is {rel} {m.group(3)!r}; "
+                                   f"keypoints: {self.labels()}")
+            return min(cands, key=lambda k: sum((a - b) ** 2 for a, b in zip(
+                k.xyz, ref.xyz, strict=True)))
+        cands = self._need(phrase)
+        if len(cands) > 1:
+            raise CompileError(f"{phrase!r} is ambiguous: it matches "
+                               f"{', '.join(repr(k.label) for k in cands)}; name it by colour or "
+                               "relation (e.g. 'the cube left of the drawer')")
+        return cands[0]
+
+    def _need(self, phrase: str) -> list[Keypoint]:
+        cands = self.matches(phrase)
+        if not cands:
+            raise CompileError(f"nothing in the scene matches {phrase!r}; keypoints: "
+                               f"{self.labels()}")
+        return cands
+
+    def find(self, *nouns: str) -> Keypoint | None:
+        for noun in nouns:
+            found = self.matches(noun)
+            if len(found) == 1:
+                return found[0]
+        return None
+
+
+def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[float]
+                  ) -> tuple[float, ...]:
+    """Unit vector from a part's body keypoint to its handle (the pulling direction)."""
+    if body is None or body.id == handle.id:
+        return tuple(default)
+    d = [h - b for h, b in zip(handle.xyz, body.xyz, strict=True)]
+    d[2] = 0.0
+    n = sum(v * v for v in d) ** 0.5
+    return tuple(v / n for v in d) if n > 1e-6 else tuple(default)
+
+
+def _plan(text: str, scene: _Scene) -> list[_Stage]:
+    t = " ".join(text.lower().replace(",", " ").split())
+    kp = "kp[{}]"
+
+    m = (re.match(r"(?:pick up|pick|grab|take|grasp)\s+(?P<obj>.+?)\s+(?:and\s+)?(?:then\s+)?"
+                  r"(?:put|place|drop|set|move|stack)\s+(?:it\s+)?(?:on top of|onto|on|into|inside"
+                  r"|in)\s+(?P<tgt>.+)", t)
+         or re.match(r"(?:put|place|move|drop|set|stack)\s+(?P<obj>.+?)\s+(?:on top of|onto|on|"
+                     r"into|inside|in)\s+(?P<tgt>.+)", t))
+    if m:
+        o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
+        above = f"{kp.format(g.id)} + {_vec((0, 0, 0.10))}"
+        return [_Stage("grasp", f"approach_from_above(traj, {kp.format(o.id)}, height=0.05)",
+                       "close"),
+                _Stage("carry", f"soft_and(reach(traj, {above}), "
+                                f"above_plane(traj[:, 1:], {kp.format(g.id)}[2] + 0.02))"),
+                _Stage("place", f"reach(traj, {kp.format(g.id)} + {_vec((0, 0, 0.03))}, "
+                                "scale=0.03)", "open")]
+
+    m = re.match(r"(?:push|slide|shove|nudge|move)\s+(?P<obj>.+?)\s+(?:to the\s+|towards? the\s+)?"
+                 r"(?P<dir>left|right|forward|backward|back|away|toward|towards)(?:\s.*)?$", t)
+    if m and not re.search(r"\b(drawer|window|door|lever|switch)\b", m["obj"]):
+        o = scene.resolve(m["obj"])
+        d = DIRECTIONS["toward" if m["dir"] == "towards" else m["dir"]]
+        behind = f"{kp.format(o.id)} - 0.06 * {_vec(d)}"
+        return [_Stage("get behind", f"reach(traj, {behind}, scale=0.04)"),
+                _Stage("push", f"reach(traj, {kp.format(o.id)} + 0.10 * {_vec(d)}, scale=0.04)")]
+
+    m = re.match(r"(?:lift|raise|pick up|pick|grab|take|hold up)\s+(?P<obj>.+?)(?:\s+up)?"
+                 r"(?:\s+(?:off|from) the table)?$", t)
+    if m:
+        o = scene.resolve(m["obj"])
+        return [_Stage("grasp", f"approach_from_above(traj, {kp.format(o.id)}, height=0.05)",
+                       "close"),
+                _Stage("lift", f"reach(traj, {kp.format(o.id)} + {_vec((0, 0, 0.10))})")]
+
+    m = re.match(r"(?P<verb>open|pull out|pull open|close|shut|push in|push shut)\s+(?:the\s+)?"
+                 r"(?:.*\s)?drawer", t)
+    if m:
+        handle = scene.find("drawer handle", "drawer")
+        if handle is None:
+            raise CompileError(f"no drawer in the scene; keypoints: {scene.labels()}")
+        body = scene.find("drawer body", "drawer")
+        pull = _direction_of(body, handle, DIRECTIONS["toward"])
+        sign = 1.0 if m["verb"] in ("open", "pull out", "pull open") else -1.0
+        return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),
+                _Stage("open" if sign > 0 else "close",
+                       f"move_along(traj, {_vec(tuple(sign * v for v in pull))}, 0.15)")]
+
+    m = re.match(r"(?:slide|move|push|pull|open|close)\s+(?:the\s+)?(?P<part>window|sliding door|"
+                 r"door)\s+(?:to the\s+)?(?P<dir>left|right)", t)
+    if m:
+        part = "window" if m["part"] == "window" else "door"
+        handle = scene.find(f"{part} handle", part, "window handle", "door handle")
+        if handle is None:
+            raise CompileError(f"no {part} in the scene; keypoints: {scene.labels()}")
+        return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),
+                _Stage(f"slide {m['dir']}", f"move_along(traj, {_vec(DIRECTIONS[m['dir']])}, 0.10)")]
+
+    if re.match(r"(?:press|push|hit|click|tap)\s+(?:the\s+|on the\s+)?(?:.*\s)?button", t):
+        button = scene.find("button")
+        if button is None:
+            raise CompileError(f"no button in the scene; keypoints: {scene.labels()}")
+        d = DIRECTIONS["down"] if re.search(r"\b(down|from above|top)\b", t) else DIRECTIONS[
+            "forward"]
+        front = f"{kp.format(button.id)} - 0.04 * {_vec(d)}"
+        return [_Stage("reach button", f"reach(traj, {front}, scale=0.04)"),
+                _Stage("press", f"soft_and(move_along(traj, {_vec(d)}, 0.04, scale=0.02), "
+                                f"touch(traj, {kp.format(button.id)}))")]
+
+    m = (re.match(r"(?P<verb>flip|toggle|turn on|turn off|switch on|switch off|raise|lower)\s+"
+                  r"(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)", t)
+         or re.match(r"(?:turn|switch)\s+(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)\s+"
+                     r"(?P<verb>on|off)", t)
+         or re.match(r"(?:push|pull|move|flip|turn)\s+(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)"
+                     r"\s+(?P<verb>up|down)", t))
+    if m:
+        part = scene.find(m["part"], "switch", "lever")
+        if part is None:
+            raise CompileError(f"no {m['part']} in the scene; keypoints: {scene.labels()}")
+        down = m["verb"] in ("turn off", "switch off", "lower", "off", "down")
+        d = DIRECTIONS["down" if down else "up"]
+        return [_Stage(f"reach {m['part']}", f"reach(traj, {kp.format(part.id)}, scale=0.04)"),
+                _Stage("move down" if down else "move up", f"move_along(traj, {_vec(d)}, 0.08)")]
+
+    m = re.match(r"(?:reach for|reach|touch|go to|move to|move the (?:gripper|hand|arm) to|point at"
+                 r"|approach|hover over)\s+(?P<obj>.+)", t)
+    if m:
+        o = scene.resolve(m["obj"])
+        return [_Stage("reach", f"reach(traj, {kp.format(o.id)}, scale=0.05)")]
+
+    raise CompileError(f"cannot compile {text!r}. Understood forms: " + "; ".join(UNDERSTOOD))
+
+
+def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon: int = 16,
+                        advance: float = 0.8, reinforce: float = 0.6) -> RewardProgram:
+    """A validated RewardProgram for the instruction over these keypoints."""
+    if not isinstance(instruction, str) or not instruction.strip():
+        raise CompileError("the instruction is empty")
+    if not keypoints:
+        raise CompileError("the keypoint table is empty")
+    stages = _plan(instruction, _Scene(keypoints))
+    data = {"task": instruction.strip(),
+            "keypoints": [{"id": k.id, "label": k.label, "xyz": list(k.xyz)} for k in keypoints],
+            "stages": [{"name": s.name, "advance": advance, "reinforce": reinforce,
+                        "gripper": s.gripper,
+                        "source": f"def reward(traj, kp):\n    return {s.body}\n"}
+                       for s in stages]}
+    return compile_program(data, horizon=horizon)

@@ -1,0 +1,139 @@
+"""Differentiable reward primitives over an end-effector path and keypoints.
+
+Shapes and units (see `vls.rewards.decoding`):
+  path     `[B, P, 3]` metres, P = T + 1 points, path[:, 0] the current position
+  grip     `[B, T]` gripper command (+1 closed, -1 open, Meta-World)
+  p, lo..  `[3]` metres (a keypoint `kp[i]`, or a point made from keypoints)
+  scale    metres: the distance at which a closeness falls to 1/e
+Every primitive returns `[B]` in [0, 1], 1 = satisfied, and is smooth enough to guide with.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+# -- distances, metres, [B] -------------------------------------------------------------------
+
+
+def dist_end(path: Tensor, p: Tensor) -> Tensor:
+    """Distance of the path's end point to p."""
+    return torch.linalg.vector_norm(path[:, -1] - p, dim=-1)
+
+
+def dist_min(path: Tensor, p: Tensor, temperature: float = 0.01) -> Tensor:
+    """Soft minimum over the path of the distance to p (temperature in metres)."""
+    d = torch.linalg.vector_norm(path - p, dim=-1)  # [B, P]
+    return -temperature * torch.logsumexp(-d / temperature, dim=1) + temperature * torch.log(
+        torch.tensor(float(d.shape[1])))
+
+
+def dist_mean(path: Tensor, p: Tensor) -> Tensor:
+    """Mean over the path's points of the distance to p."""
+    return torch.linalg.vector_norm(path - p, dim=-1).mean(dim=1)
+
+
+# -- [0, 1] rewards ----------------------------------------------------------------------------
+
+
+def closeness(d: Tensor, scale: float = 0.05) -> Tensor:
+    """exp(-d / scale): 1 at d = 0, 1/e at d = scale."""
+    return torch.exp(-d / scale)
+
+
+def squash(cost: Tensor, scale: float = 1.0) -> Tensor:
+    """Map a raw cost >= 0 (or a negative reward -cost) into (0, 1]: exp(-|cost| / scale)."""
+    return torch.exp(-cost.abs() / scale)
+
+
+def reach(path: Tensor, p: Tensor, scale: float = 0.05) -> Tensor:
+    """The path ends at p."""
+    return closeness(dist_end(path, p), scale)
+
+
+def touch(path: Tensor, p: Tensor, scale: float = 0.03) -> Tensor:
+    """The path passes through p at some point."""
+    return closeness(dist_min(path, p), scale).clamp(0.0, 1.0)
+
+
+def reach_then_hold(path: Tensor, p: Tensor, start: float = 0.5, scale: float = 0.05) -> Tensor:
+    """The path is at p over its last (1 - start) fraction: mean closeness of those points."""
+    k = min(int(start * path.shape[1]), path.shape[1] - 1)
+    return closeness(torch.linalg.vector_norm(path[:, k:] - p, dim=-1), scale).mean(dim=1)
+
+
+def above_plane(path: Tensor, z: float | Tensor, margin: float = 0.01) -> Tensor:
+    """Every point stays above height z (soft: the lowest point, margin metres of softness)."""
+    low = -margin * torch.logsumexp(-path[..., 2] / margin, dim=1)  # soft min of z
+    return torch.sigmoid((low - z) / margin)
+
+
+def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
+                        scale: float = 0.05) -> Tensor:
+    """End at p, arriving from above: the path's last half keeps within the cylinder over p
+    and does not dip below p's height before the end."""
+    k = path.shape[1] // 2
+    tail = path[:, k:]
+    lateral = torch.linalg.vector_norm(tail[..., :2] - p[:2], dim=-1).mean(dim=1)
+    end = reach(path, p, scale)
+    over = above_plane(tail[:, :-1], float(p[2]) - 0.01, margin=0.01) if tail.shape[1] > 1 \
+        else torch.ones_like(end)
+    return soft_and(end, closeness(lateral, scale + height), over)
+
+
+def inside_box(path: Tensor, lo: Tensor, hi: Tensor, margin: float = 0.01) -> Tensor:
+    """Every point stays inside the axis-aligned box [lo, hi] (soft)."""
+    inside = torch.minimum(path - lo, hi - path).amin(dim=-1)  # [B, P] signed depth, metres
+    worst = -margin * torch.logsumexp(-inside / margin, dim=1)
+    return torch.sigmoid(worst / margin)
+
+
+def away_from(path: Tensor, p: Tensor, radius: float = 0.05, margin: float = 0.01) -> Tensor:
+    """Every point keeps at least `radius` from p (soft)."""
+    return torch.sigmoid((dist_min(path, p, temperature=margin) - radius) / margin)
+
+
+def move_along(path: Tensor, direction: Tensor, distance: float, scale: float = 0.03) -> Tensor:
+    """The end point is displaced from the start by `distance` metres along `direction`."""
+    u = direction / torch.linalg.vector_norm(direction).clamp_min(1e-9)
+    moved = ((path[:, -1] - path[:, 0]) * u).sum(dim=-1)
+    return closeness((moved - distance).abs(), scale)
+
+
+def gripper_closed_at_end(grip: Tensor, sharpness: float = 5.0) -> Tensor:
+    """The last gripper command is 'close' (> 0)."""
+    return torch.sigmoid(sharpness * grip[:, -1])
+
+
+def gripper_open_at_end(grip: Tensor, sharpness: float = 5.0) -> Tensor:
+    """The last gripper command is 'open' (< 0)."""
+    return torch.sigmoid(-sharpness * grip[:, -1])
+
+
+def smoothness(path: Tensor, scale: float = 0.01) -> Tensor:
+    """Small accelerations: exp(-RMS of the second difference / scale)."""
+    if path.shape[1] < 3:
+        return torch.ones(path.shape[0], dtype=path.dtype)
+    acc = path[:, 2:] - 2 * path[:, 1:-1] + path[:, :-2]
+    return torch.exp(-acc.pow(2).sum(-1).mean(dim=1).sqrt() / scale)
+
+
+def soft_and(*rewards: Tensor) -> Tensor:
+    """All satisfied: the geometric mean (in [0, 1], 1 only when every term is 1)."""
+    if not rewards:
+        raise ValueError("soft_and needs at least one reward")
+    stacked = torch.stack(rewards).clamp_min(1e-12)
+    return torch.exp(torch.log(stacked).mean(dim=0))
+
+
+def soft_or(*rewards: Tensor) -> Tensor:
+    """Any satisfied: 1 - prod(1 - r) (in [0, 1])."""
+    if not rewards:
+        raise ValueError("soft_or needs at least one reward")
+    return 1.0 - torch.prod(1.0 - torch.stack(rewards).clamp(0.0, 1.0), dim=0)
+
+
+PRIMITIVES = {f.__name__: f for f in (
+    dist_end, dist_min, dist_mean, closeness, squash, reach, touch, reach_then_hold, above_plane,
+    approach_from_above, inside_box, away_from, move_along, gripper_closed_at_end,
+    gripper_open_at_end, smoothness, soft_and, soft_or)}
