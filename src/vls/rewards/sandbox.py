@@ -129,8 +129,10 @@ def _check_attribute(node: ast.Attribute) -> None:
     elif root == "F":
         if len(chain) != 2 or chain[1] not in FUNCTIONAL:
             raise _fail(node, f"'{'.'.join(chain)}' is not an allowed torch.nn.functional name")
-    elif node.attr not in TENSOR_ATTRIBUTES:
-        raise _fail(node, f"attribute '.{node.attr}' is not an allowed tensor method or field")
+    else:  # tensor fields and methods, checked from the root outwards
+        for attr in (chain[1:] if chain else [node.attr]):
+            if attr not in TENSOR_ATTRIBUTES:
+                raise _fail(node, f"attribute '.{attr}' is not an allowed tensor method or field")
 
 
 def _small_constant(node: ast.AST) -> bool:
@@ -138,6 +140,14 @@ def _small_constant(node: ast.AST) -> bool:
         node = node.operand
     return (isinstance(node, ast.Constant) and isinstance(node.value, int | float)
             and not isinstance(node.value, bool) and abs(node.value) <= MAX_EXPONENT)
+
+
+def _constant_expression(node: ast.AST) -> bool:
+    if isinstance(node, ast.UnaryOp):
+        return _constant_expression(node.operand)
+    if isinstance(node, ast.Tuple | ast.List):
+        return len(node.elts) <= 64 and all(_constant_expression(e) for e in node.elts)
+    return isinstance(node, ast.Constant) and isinstance(node.value, int | float | str | bool)
 
 
 def _is_sequence_literal(node: ast.AST) -> bool:
@@ -185,6 +195,8 @@ def check_source(source: str, available: set[str] | None = None) -> ast.Module:
             functions[stmt.name] = stmt
             module_names.add(stmt.name)
         elif isinstance(stmt, ast.Assign) and all(isinstance(t, ast.Name) for t in stmt.targets):
+            if not _constant_expression(stmt.value):
+                raise _fail(stmt, "top-level assignments must be constants (NAME = 0.05)")
             module_names.update(t.id for t in stmt.targets)
         elif isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Constant):
             continue  # docstring
@@ -199,11 +211,14 @@ def check_source(source: str, available: set[str] | None = None) -> ast.Module:
     if nargs not in (2, 3):
         raise _fail(functions["reward"], "reward must take (traj, kp) or (traj, kp, grip)")
 
-    for node in ast.walk(tree):
+    nodes = sorted(ast.walk(tree), key=lambda n: (getattr(n, "lineno", 0),
+                                                  getattr(n, "col_offset", 0)))
+    for node in nodes:  # the most specific rules first, in source order
         if type(node) in _FORBIDDEN:
             raise _fail(node, _FORBIDDEN[type(node)])
         if isinstance(node, ast.Name) and ("__" in node.id or node.id in DENIED_NAMES):
             raise _fail(node, f"name {node.id!r} is not allowed")
+    for node in nodes:
         if isinstance(node, ast.FunctionDef):
             if node not in tree.body:
                 raise _fail(node, "nested functions are not allowed")
@@ -215,6 +230,8 @@ def check_source(source: str, available: set[str] | None = None) -> ast.Module:
             if any(not isinstance(d, ast.Constant) for d in a.defaults):
                 raise _fail(node, "parameter defaults must be constants")
             for stmt in ast.walk(node):
+                if isinstance(stmt, ast.FunctionDef) and stmt is not node:
+                    raise _fail(stmt, "nested functions are not allowed")
                 if isinstance(stmt, ast.stmt) and stmt is not node and not isinstance(
                         stmt, _IN_FUNCTION):
                     raise _fail(stmt, _FORBIDDEN.get(
@@ -292,7 +309,8 @@ def _bounded_constructor(name: str) -> Callable[..., torch.Tensor]:
 
     def make(*args: Any, **kwargs: Any) -> torch.Tensor:
         if name in ("zeros", "ones", "full"):
-            size = args[0] if args else kwargs.get("size", ())
+            n_size = len(args) - (name == "full")  # full(size, fill_value)
+            size = (args[0] if n_size == 1 else args[:n_size]) if args else kwargs.get("size", ())
             dims = size if isinstance(size, tuple | list | torch.Size) else (size,)
             count = math.prod(int(d) for d in dims) if dims else 1
         elif name == "linspace":
