@@ -203,7 +203,8 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         if handle is None:
             raise CompileError(f"no {part} in the scene; keypoints: {scene.labels()}")
         return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),
-                _Stage(f"slide {m['dir']}", f"move_along(traj, {_vec(DIRECTIONS[m['dir']])}, 0.10)")]
+                _Stage(f"slide {m['dir']}",
+                       f"move_along(traj, {_vec(DIRECTIONS[m['dir']])}, 0.10)")]
 
     if re.match(r"(?:press|push|hit|click|tap)\s+(?:the\s+|on the\s+)?(?:.*\s)?button", t):
         button = scene.find("button")
@@ -220,8 +221,8 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
                   r"(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)", t)
          or re.match(r"(?:turn|switch)\s+(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)\s+"
                      r"(?P<verb>on|off)", t)
-         or re.match(r"(?:push|pull|move|flip|turn)\s+(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)"
-                     r"\s+(?P<verb>up|down)", t))
+         or re.match(r"(?:push|pull|move|flip|turn)\s+(?:the\s+)?(?:light\s+)?"
+                     r"(?P<part>switch|lever)\s+(?P<verb>up|down)", t))
     if m:
         part = scene.find(m["part"], "switch", "lever")
         if part is None:

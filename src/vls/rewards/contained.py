@@ -2,10 +2,11 @@
 
 `check_behaviour(source, keypoints, horizon)` sends the source to a long-lived checker process
 (started once, so a check costs milliseconds) whose address space is capped; it builds the
-sandboxed function there and checks, on dummy trajectories around the keypoints, that it returns shape [B],
-finite, within [0, 1], is differentiable in the path with a nonzero gradient somewhere, and is
-deterministic. A hang is killed after `timeout_s` (the checker restarts on the next call); a memory bomb fails
-inside the checker's cap. Either way the calling process survives and gets a `RewardProgramError` saying what happened.
+sandboxed function there and checks, on dummy trajectories around the keypoints, that it returns
+shape [B], finite, within [0, 1], is differentiable in the path with a nonzero gradient somewhere,
+and is deterministic. A hang is killed after `timeout_s` (the checker restarts on the next call);
+a memory bomb fails inside the checker's cap. Either way the calling process survives and gets a
+`RewardProgramError` saying what happened.
 """
 
 from __future__ import annotations

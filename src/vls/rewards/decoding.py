@@ -55,7 +55,8 @@ class Normalizer:
     def unnormalize(self, a: Tensor) -> Tensor:
         if a.shape[-1] != len(self.scale):
             raise DecodingError(f"action dim {a.shape[-1]} != normaliser dim {len(self.scale)}")
-        return a * torch.tensor(self.scale, dtype=a.dtype) + torch.tensor(self.offset, dtype=a.dtype)
+        scale = torch.tensor(self.scale, dtype=a.dtype)
+        return a * scale + torch.tensor(self.offset, dtype=a.dtype)
 
 
 def _check(chunk: Tensor, dim: int, start: Tensor) -> Tensor:
@@ -127,7 +128,8 @@ class AbsoluteEEF:
     def decode(self, chunk: Tensor, position: Tensor) -> Trajectory:
         start = _check(chunk, self.action_dim, position)
         a = self.normalizer.unnormalize(chunk) if self.normalizer else chunk
-        return Trajectory(torch.cat([start[:, None], a[..., :3]], dim=1), a[..., self.gripper_index])
+        positions = torch.cat([start[:, None], a[..., :3]], dim=1)
+        return Trajectory(positions, a[..., self.gripper_index])
 
 
 @dataclass(frozen=True)

@@ -74,6 +74,8 @@ _EXPRS = (ast.BoolOp, ast.BinOp, ast.UnaryOp, ast.Compare, ast.Call, ast.IfExp, 
           ast.GeneratorExp, ast.comprehension, ast.keyword, ast.arguments, ast.arg)
 _CONTEXT = (ast.Load, ast.Store, ast.And, ast.Or, ast.Not, ast.USub, ast.UAdd, ast.Eq, ast.NotEq,
             ast.Lt, ast.LtE, ast.Gt, ast.GtE, ast.In, ast.NotIn, *_BINOPS)
+_STRUCTURE = (ast.Module, ast.FunctionDef, ast.stmt, ast.expr_context, ast.operator, ast.boolop,
+              ast.unaryop, ast.cmpop)
 _IN_FUNCTION = (ast.Return, ast.Assign, ast.AugAssign, ast.If, ast.For, ast.Expr, ast.Pass,
                 ast.Break, ast.Continue, ast.Assert)
 _FORBIDDEN = {
@@ -116,11 +118,12 @@ def _check_attribute(node: ast.Attribute) -> None:
     chain = _attribute_chain(node)
     root = chain[0] if chain else None
     if root == "torch":
-        ok = (len(chain) == 2 and chain[1] in TORCH_FUNCTIONS | TORCH_BOUNDED | TORCH_CONSTANTS
-              | {"linalg", "nn"}
-              or len(chain) == 3 and chain[1] == "linalg" and chain[2] in LINALG_FUNCTIONS
-              or len(chain) == 3 and chain[1:] == ["nn", "functional"]
-              or len(chain) == 4 and chain[1:3] == ["nn", "functional"] and chain[3] in FUNCTIONAL)
+        top = TORCH_FUNCTIONS | TORCH_BOUNDED | TORCH_CONSTANTS | {"linalg", "nn"}
+        ok = ((len(chain) == 2 and chain[1] in top)
+              or (len(chain) == 3 and chain[1] == "linalg" and chain[2] in LINALG_FUNCTIONS)
+              or (len(chain) == 3 and chain[1:] == ["nn", "functional"])
+              or (len(chain) == 4 and chain[1:3] == ["nn", "functional"]
+                  and chain[3] in FUNCTIONAL))
         if not ok:
             raise _fail(node, f"'{'.'.join(chain)}' is not an allowed torch function")
     elif root == "math":
@@ -256,9 +259,7 @@ def check_source(source: str, available: set[str] | None = None) -> ast.Module:
             raise _fail(node, "`**` unpacking is not allowed")
         elif isinstance(node, ast.Constant) and isinstance(node.value, bytes):
             raise _fail(node, "bytes literals are not allowed")
-        elif not isinstance(node, ast.Module | ast.FunctionDef | ast.stmt | ast.expr_context
-                            | ast.operator | ast.boolop | ast.unaryop | ast.cmpop) and not isinstance(
-                node, _EXPRS + _CONTEXT):
+        elif not isinstance(node, _STRUCTURE + _EXPRS + _CONTEXT):
             raise _fail(node, f"{type(node).__name__} is not allowed")
 
     for fn in functions.values():
