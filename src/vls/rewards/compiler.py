@@ -109,7 +109,8 @@ class _Scene:
                     "behind": lambda k: k.xyz[1] > ref.xyz[1]}.get(rel, lambda k: True)
             cands = [k for k in cands if keep(k)]
             if not cands:
-                raise CompileError(f"no {m.group(1)!r} is {rel} {m.group(3)!r}; "
+                noun, ref_name = (re.sub(r"^(?:the|a|an)\s+", "", g) for g in m.group(1, 3))
+                raise CompileError(f"no {noun!r} is {rel} {ref_name!r}; "
                                    f"keypoints: {self.labels()}")
             return min(cands, key=lambda k: sum((a - b) ** 2 for a, b in zip(
                 k.xyz, ref.xyz, strict=True)))
@@ -148,6 +149,9 @@ def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[flo
 
 def _plan(text: str, scene: _Scene) -> list[_Stage]:
     t = " ".join(text.lower().replace(",", " ").split())
+    t = re.sub(r"^(?:push|slide|shove)\s+(?:the\s+)?drawer\s+(?:shut|closed|in)$",
+               "close the drawer", t)
+    t = re.sub(r"^(?:pull|slide)\s+(?:the\s+)?drawer\s+(?:open|out)$", "open the drawer", t)
     kp = "kp[{}]"
 
     m = (re.match(r"(?:pick up|pick|grab|take|grasp)\s+(?P<obj>.+?)\s+(?:and\s+)?(?:then\s+)?"

@@ -22,10 +22,10 @@ def dist_end(path: Tensor, p: Tensor) -> Tensor:
 
 
 def dist_min(path: Tensor, p: Tensor, temperature: float = 0.01) -> Tensor:
-    """Soft minimum over the path of the distance to p (temperature in metres)."""
+    """Soft minimum over the path of the distance to p: the softmax(-d / temperature)-weighted
+    mean distance (temperature in metres), between the true minimum and the mean."""
     d = torch.linalg.vector_norm(path - p, dim=-1)  # [B, P]
-    return -temperature * torch.logsumexp(-d / temperature, dim=1) + temperature * torch.log(
-        torch.tensor(float(d.shape[1])))
+    return (torch.softmax(-d / temperature, dim=1) * d).sum(dim=1)
 
 
 def dist_mean(path: Tensor, p: Tensor) -> Tensor:
@@ -89,8 +89,11 @@ def inside_box(path: Tensor, lo: Tensor, hi: Tensor, margin: float = 0.01) -> Te
 
 
 def away_from(path: Tensor, p: Tensor, radius: float = 0.05, margin: float = 0.01) -> Tensor:
-    """Every point keeps at least `radius` from p (soft)."""
-    return torch.sigmoid((dist_min(path, p, temperature=margin) - radius) / margin)
+    """Every point keeps at least `radius` from p (soft; the soft minimum here never
+    over-estimates the closest approach)."""
+    d = torch.linalg.vector_norm(path - p, dim=-1)
+    closest = -margin * torch.logsumexp(-d / margin, dim=1)
+    return torch.sigmoid((closest - radius) / margin)
 
 
 def move_along(path: Tensor, direction: Tensor, distance: float, scale: float = 0.03) -> Tensor:

@@ -1,0 +1,144 @@
+"""The offline compiler over many phrasings: the right stages, the right objects, and on hand-made
+trajectories the right behaviour scoring higher than wrong ones."""
+
+import pytest
+import torch
+
+from vls.rewards.compiler import CompileError, compile_instruction
+from vls.rewards.program import Keypoint
+
+SCENE = [
+    Keypoint(0, "red cube", (-0.10, 0.60, 0.02)),
+    Keypoint(1, "blue cube", (0.10, 0.60, 0.02)),
+    Keypoint(2, "pink cube", (0.00, 0.72, 0.02)),
+    Keypoint(3, "drawer handle", (0.25, 0.55, 0.08)),
+    Keypoint(4, "drawer body", (0.25, 0.70, 0.08)),
+    Keypoint(5, "button", (-0.25, 0.80, 0.10)),
+    Keypoint(6, "switch", (0.30, 0.85, 0.20)),
+    Keypoint(7, "window handle", (-0.30, 0.75, 0.25)),
+    Keypoint(8, "plate", (0.00, 0.50, 0.00)),
+    Keypoint(9, "bowl", (0.20, 0.45, 0.00)),
+]
+
+# instruction -> (stage names, the keypoint id the last stage's source is about)
+CASES = {
+    "lift the red cube": (["grasp", "lift"], 0),
+    "pick up the blue block": (["grasp", "lift"], 1),
+    "Raise the pink cube off the table": (["grasp", "lift"], 2),
+    "grab the red one": (["grasp", "lift"], 0),
+    "lift the cube left of the drawer handle": (["grasp", "lift"], 1),
+    "lift the leftmost cube": (["grasp", "lift"], 0),
+    "pick up the cube nearest to the button": (["grasp", "lift"], 0),
+    "push the red cube to the left": (["get behind", "push"], 0),
+    "slide the blue block right": (["get behind", "push"], 1),
+    "nudge the pink cube forward": (["get behind", "push"], 2),
+    "push the blue cube towards the robot": (["get behind", "push"], 1),
+    "put the red cube on the plate": (["grasp", "carry", "place"], 8),
+    "place the blue block in the bowl": (["grasp", "carry", "place"], 9),
+    "pick up the pink cube and put it on the plate": (["grasp", "carry", "place"], 8),
+    "stack the red cube on the blue cube": (["grasp", "carry", "place"], 1),
+    "take the blue cube and place it into the bowl": (["grasp", "carry", "place"], 9),
+    "open the drawer": (["reach handle", "open"], None),
+    "pull out the drawer": (["reach handle", "open"], None),
+    "close the drawer": (["reach handle", "close"], None),
+    "shut the drawer": (["reach handle", "close"], None),
+    "push the drawer shut": (["reach handle", "close"], None),
+    "press the button": (["reach button", "press"], 5),
+    "push the red button": (["reach button", "press"], 5),
+    "hit the button": (["reach button", "press"], 5),
+    "flip the switch": (["reach switch", "move up"], None),
+    "turn on the light switch": (["reach switch", "move up"], None),
+    "turn off the switch": (["reach switch", "move down"], None),
+    "move the switch down": (["reach switch", "move down"], None),
+    "slide the window to the left": (["reach handle", "slide left"], None),
+    "move the window right": (["reach handle", "slide right"], None),
+    "reach the pink cube": (["reach"], 2),
+    "touch the blue cube": (["reach"], 1),
+    "go to the plate": (["reach"], 8),
+    "move the gripper to the red cube": (["reach"], 0),
+}
+
+
+@pytest.mark.parametrize("instruction", sorted(CASES))
+def test_stages_and_targets(instruction):
+    names, target = CASES[instruction]
+    program = compile_instruction(instruction, SCENE)
+    assert [s.name for s in program.stages] == names
+    if target is not None:
+        assert f"kp[{target}]" in program.stages[-1].source
+    grasping = {"grasp": "close", "place": "open"}
+    assert [s.gripper for s in program.stages] == [grasping.get(n) for n in names]
+
+
+def test_there_are_at_least_30_phrasings():
+    assert len(CASES) >= 30
+
+
+def path_to(xyz, start=(0.0, 0.45, 0.2), n=17):
+    w = torch.linspace(0, 1, n)[:, None]
+    return ((1 - w) * torch.tensor(start) + w * torch.tensor(xyz))[None]
+
+
+def score(program, stage, path):
+    fn = program.stage_function(stage)
+    return float(fn(path, program.keypoint_tensor(), torch.zeros(1, path.shape[1] - 1)))
+
+
+def above(p, h=0.1):
+    return (p[0], p[1], p[2] + h)
+
+
+def down_to(p):
+    """From the start to 10 cm over p, then straight down onto p."""
+    return torch.cat([path_to(above(p), n=9), path_to(p, start=above(p), n=9)[:, 1:]], dim=1)
+
+
+def shifted(p, dx=0.0, dy=0.0):
+    return (p[0] + dx, p[1] + dy, p[2])
+
+
+def test_right_object_beats_wrong_object():
+    program = compile_instruction("lift the red cube", SCENE)
+    red, blue = SCENE[0].xyz, SCENE[1].xyz
+    assert score(program, 0, down_to(red)) > 0.5 > score(program, 0, down_to(blue))
+    assert score(program, 1, path_to(above(red), start=red)) > score(
+        program, 1, path_to(above(blue), start=blue))
+
+
+def test_direction_and_parts_score_the_right_motion():
+    left = compile_instruction("push the red cube to the left", SCENE)
+    red = SCENE[0].xyz
+    to_left = path_to(shifted(red, dx=-0.10), start=shifted(red, dx=0.06))
+    to_right = path_to(shifted(red, dx=0.10), start=shifted(red, dx=-0.06))
+    assert score(left, 1, to_left) > 0.5 > score(left, 1, to_right)
+    opener = compile_instruction("open the drawer", SCENE)
+    handle = SCENE[3].xyz
+    pull = path_to(shifted(handle, dy=-0.15), start=handle)
+    push = path_to(shifted(handle, dy=0.15), start=handle)
+    assert score(opener, 1, pull) > 0.9 > 0.1 > score(opener, 1, push)
+    closer = compile_instruction("close the drawer", SCENE)
+    assert score(closer, 1, push) > 0.9 > 0.1 > score(closer, 1, pull)
+    place = compile_instruction("put the red cube on the plate", SCENE)
+    plate, bowl = SCENE[8].xyz, SCENE[9].xyz
+    assert score(place, 2, path_to((plate[0], plate[1], 0.03))) > score(
+        place, 2, path_to((bowl[0], bowl[1], 0.03)))
+
+
+@pytest.mark.parametrize("instruction, reason", [
+    ("dance a jig", "Understood forms"),
+    ("lift the cube", "ambiguous"),
+    ("lift the green cube", "nothing in the scene matches"),
+    ("lift the cube right of the switch", "no 'cube' is right of"),
+    ("", "empty"),
+])
+def test_clear_errors(instruction, reason):
+    with pytest.raises(CompileError, match=reason):
+        compile_instruction(instruction, SCENE)
+
+
+def test_missing_parts_are_named():
+    cubes = SCENE[:3]
+    with pytest.raises(CompileError, match="no drawer"):
+        compile_instruction("open the drawer", cubes)
+    with pytest.raises(CompileError, match="no button"):
+        compile_instruction("press the button", cubes)

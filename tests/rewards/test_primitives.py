@@ -1,0 +1,87 @@
+import pytest
+import torch
+
+from vls.rewards import primitives as P
+
+
+def line(a, b, n=9):
+    """[1, n, 3] straight path from a to b."""
+    w = torch.linspace(0, 1, n)[:, None]
+    return ((1 - w) * torch.tensor(a) + w * torch.tensor(b))[None]
+
+
+def test_distances_golden():
+    path = line([0.0, 0.0, 0.0], [0.1, 0.0, 0.0])
+    p = torch.tensor([0.05, 0.03, 0.0])
+    assert P.dist_end(path, p).item() == pytest.approx((0.05**2 + 0.03**2) ** 0.5)
+    assert P.dist_min(path, p, temperature=1e-4).item() == pytest.approx(0.03, abs=1e-3)
+    assert P.dist_min(path, p).item() >= 0.03 - 1e-6  # a soft min never under-estimates
+    assert P.dist_mean(line([0, 0, 0], [0, 0, 0]), torch.tensor([0.0, 0.0, 0.1])).item() == (
+        pytest.approx(0.1))
+
+
+def test_reach_touch_hold():
+    p = torch.tensor([0.1, 0.0, 0.0])
+    to_p, away = line([0, 0, 0], [0.1, 0, 0]), line([0, 0, 0], [-0.1, 0, 0])
+    assert P.reach(to_p, p).item() == pytest.approx(1.0)
+    assert P.reach(away, p).item() == pytest.approx(torch.exp(torch.tensor(-0.2 / 0.05)).item())
+    through = line([0.1, 0, 0], [0.1, 0.2, 0])
+    assert P.touch(through, p).item() > 0.9 and P.reach(through, p).item() < 0.1
+    assert P.reach_then_hold(line([0.1, 0, 0], [0.1, 0, 0]), p).item() == pytest.approx(1.0)
+    assert P.reach_then_hold(to_p, p).item() < P.reach(to_p, p).item()
+
+
+def test_constraints():
+    high, low = line([0, 0, 0.2], [0.1, 0, 0.2]), line([0, 0, 0.2], [0.1, 0, -0.05])
+    assert P.above_plane(high, 0.0).item() > 0.99 and P.above_plane(low, 0.0).item() < 0.01
+    lo, hi = torch.tensor([-0.1, -0.1, 0.0]), torch.tensor([0.2, 0.1, 0.3])
+    assert P.inside_box(high, lo, hi).item() > 0.99
+    assert P.inside_box(line([0, 0, 0.2], [0.5, 0, 0.2]), lo, hi).item() < 0.01
+    obstacle = torch.tensor([0.05, 0.0, 0.2])
+    assert P.away_from(high, obstacle).item() < 0.01
+    assert P.away_from(line([0, 0.2, 0.2], [0.1, 0.2, 0.2]), obstacle).item() > 0.99
+
+
+def test_directions_and_approach():
+    up = torch.tensor([0.0, 0.0, 1.0])
+    lift = line([0, 0, 0.02], [0, 0, 0.12])
+    assert P.move_along(lift, up, 0.10).item() == pytest.approx(1.0)
+    assert P.move_along(lift, -up, 0.10).item() < 0.01
+    cube = torch.tensor([0.0, 0.0, 0.02])
+    from_above = line([0.0, 0.0, 0.15], [0.0, 0.0, 0.02])
+    from_side = line([0.15, 0.0, 0.02], [0.0, 0.0, 0.02])
+    assert P.approach_from_above(from_above, cube).item() > P.approach_from_above(
+        from_side, cube).item()
+
+
+def test_gripper_smoothness_and_combinators():
+    closed, opened = torch.tensor([[-1.0, 1.0]]), torch.tensor([[1.0, -1.0]])
+    assert P.gripper_closed_at_end(closed).item() > 0.99 > P.gripper_closed_at_end(opened).item()
+    assert P.gripper_open_at_end(opened).item() > 0.99
+    straight = line([0, 0, 0], [0.1, 0, 0])
+    zigzag = straight.clone()
+    zigzag[0, 1::2, 1] += 0.02
+    assert P.smoothness(straight).item() == pytest.approx(1.0)
+    assert P.smoothness(zigzag).item() < 0.1
+    a, b = torch.tensor([1.0, 0.25]), torch.tensor([1.0, 1.0])
+    assert torch.allclose(P.soft_and(a, b), torch.tensor([1.0, 0.5]))
+    assert torch.allclose(P.soft_or(torch.tensor([0.5]), torch.tensor([0.5])), torch.tensor([0.75]))
+    assert P.squash(torch.tensor([-0.0])).item() == 1.0 and 0 < P.squash(torch.tensor([3.0])) < 1
+
+
+def test_every_primitive_is_batched_bounded_and_differentiable():
+    torch.manual_seed(0)
+    path = (0.1 * torch.randn(5, 9, 3)).requires_grad_(True)
+    grip = torch.randn(5, 8)
+    p, q = torch.tensor([0.05, 0.0, 0.0]), torch.tensor([0.2, 0.1, 0.3])
+    rewards = [P.reach(path, p), P.touch(path, p), P.reach_then_hold(path, p),
+               P.above_plane(path, -0.1), P.approach_from_above(path, p), P.inside_box(path, -q, q),
+               P.away_from(path, p), P.move_along(path, q, 0.05), P.smoothness(path),
+               P.soft_and(P.reach(path, p), P.touch(path, q)), P.soft_or(P.reach(path, q)),
+               P.closeness(P.dist_mean(path, p)), P.squash(P.dist_min(path, q))]
+    for r in rewards:
+        assert r.shape == (5,) and ((r >= 0) & (r <= 1)).all()
+        (g,) = torch.autograd.grad(r.sum(), path)
+        assert torch.isfinite(g).all() and (g != 0).any()
+    for r in (P.gripper_closed_at_end(grip), P.gripper_open_at_end(grip)):
+        assert r.shape == (5,) and ((r >= 0) & (r <= 1)).all()
