@@ -20,12 +20,16 @@ DEFAULT_KEYPOINTS = [[-0.1, 0.6, 0.02], [0.1, 0.6, 0.02], [0.0, 0.7, 0.02], [0.2
 
 def _read(path: str) -> str:
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise RewardProgramError(f"{path}: no such file")
-    if p.stat().st_size > MAX_FILE_BYTES:
+    if p.is_dir():
+        raise RewardProgramError(f"{path}: is a directory")
+    with open(p, "rb") as f:  # pipes and process substitutions too
+        data = f.read(MAX_FILE_BYTES + 1)
+    if len(data) > MAX_FILE_BYTES:
         raise RewardProgramError(f"{path}: larger than {MAX_FILE_BYTES} bytes")
     try:
-        return p.read_text(encoding="utf-8")
+        return data.decode("utf-8")
     except UnicodeDecodeError:
         raise RewardProgramError(f"{path}: not UTF-8 text") from None
 
