@@ -170,6 +170,14 @@ def test_model_style_programs_are_accepted(source):
     assert torch.equal(path.detach(), before)  # inputs never change in place
 
 
+def test_updates_never_change_the_callers_tensors():
+    """`kp += ...` is rewritten to `kp = kp + ...`: the caller's keypoints stay as they were."""
+    fn = SandboxedFunction(body("kp += 0.5", "traj += 1.0", "return reach(traj, kp[0])"))
+    kp, path = KP.clone(), torch.zeros(2, 17, 3, requires_grad=True)
+    fn(path, kp)
+    assert torch.equal(kp, KP) and torch.equal(path.detach(), torch.zeros(2, 17, 3))
+
+
 def test_corpus_is_large_and_harmless():
     assert len(STATIC) + len(RUNTIME) >= 40
     assert not CANARY.exists()

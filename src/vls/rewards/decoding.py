@@ -59,15 +59,17 @@ class Normalizer:
         return a * scale + torch.tensor(self.offset, dtype=a.dtype)
 
 
-def _check(chunk: Tensor, dim: int, start: Tensor) -> Tensor:
+def _inputs(chunk: Tensor, dim: int, position: Tensor, normalizer: Normalizer | None
+            ) -> tuple[Tensor, Tensor]:
+    """Checked `(start [B, 3], actions [B, T, dim] in env units)`."""
     if chunk.dim() != 3 or chunk.shape[-1] != dim:
         raise DecodingError(f"chunk must be [B, T, {dim}], got {tuple(chunk.shape)}")
-    start = torch.as_tensor(start, dtype=chunk.dtype)
+    start = torch.as_tensor(position, dtype=chunk.dtype)
     if start.shape == (3,):
         start = start.expand(chunk.shape[0], 3)
     if start.shape != (chunk.shape[0], 3):
         raise DecodingError(f"current position must be [3] or [B, 3], got {tuple(start.shape)}")
-    return start
+    return start, normalizer.unnormalize(chunk) if normalizer else chunk
 
 
 @dataclass(frozen=True)
@@ -87,8 +89,7 @@ class DeltaEEF:
     normalizer: Normalizer | None = None
 
     def decode(self, chunk: Tensor, position: Tensor) -> Trajectory:
-        start = _check(chunk, self.action_dim, position)
-        a = self.normalizer.unnormalize(chunk) if self.normalizer else chunk
+        start, a = _inputs(chunk, self.action_dim, position, self.normalizer)
         a = a.clamp(-1.0, 1.0)
         steps = self.gain * self.step_m * a[..., :3]  # [B, T, 3] metres
         if self.bounds is None:
@@ -126,8 +127,7 @@ class AbsoluteEEF:
     normalizer: Normalizer | None = None
 
     def decode(self, chunk: Tensor, position: Tensor) -> Trajectory:
-        start = _check(chunk, self.action_dim, position)
-        a = self.normalizer.unnormalize(chunk) if self.normalizer else chunk
+        start, a = _inputs(chunk, self.action_dim, position, self.normalizer)
         positions = torch.cat([start[:, None], a[..., :3]], dim=1)
         return Trajectory(positions, a[..., self.gripper_index])
 
@@ -151,8 +151,7 @@ class JointSpace:
         return self.joints + (self.gripper_index is not None)
 
     def decode(self, chunk: Tensor, position: Tensor) -> Trajectory:
-        start = _check(chunk, self.action_dim, position)
-        a = self.normalizer.unnormalize(chunk) if self.normalizer else chunk
+        start, a = _inputs(chunk, self.action_dim, position, self.normalizer)
         q = a[..., : self.joints]
         pos = self.fk(q)
         if pos.shape != (*q.shape[:-1], 3):
