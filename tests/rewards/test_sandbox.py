@@ -98,7 +98,7 @@ RUNTIME = [
     (body("return torch.ones(traj.shape[0]) * 0.5"), "not differentiable"),
     (body("return (traj > 0).float().mean(dim=(1, 2))"), "not differentiable"),
     (body("return 0.0 * traj.sum(dim=(1, 2)) + 0.5"), "gradient is zero"),
-    (body("return torch.sigmoid(kp[100, 0] + traj[:, -1, 0])"), "raised IndexError"),
+    (body("return torch.sigmoid(kp[100, 0] + traj[:, -1, 0])"), "line 2: the reward raised Index"),
     (body("assert traj.shape[0] > 100", "return traj[:, -1, 0]"), "raised AssertionError"),
     (body("return traj.sum(dim=(1, 2))"), "must lie in [0, 1]"),
     (body("return -torch.norm(traj[:, -1] - kp[0], dim=-1)"), "squash"),

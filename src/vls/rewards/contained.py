@@ -43,6 +43,16 @@ def dummy_inputs(keypoints: torch.Tensor, horizon: int, seed: int) -> tuple[torc
     return path.float(), grip.float()
 
 
+def _reward_line(e: BaseException) -> str:
+    """'line N: ' of the innermost frame of the reward source in e's traceback, or ''."""
+    line, tb = None, e.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename == "<reward>":
+            line = tb.tb_lineno
+        tb = tb.tb_next
+    return f"line {line}: " if line else ""
+
+
 def behaviour_errors(fn: SandboxedFunction, keypoints: torch.Tensor, horizon: int) -> str | None:
     """The first failed check as a sentence, or None when all pass (runs in the caller)."""
     kp = keypoints.float()
@@ -62,7 +72,7 @@ def behaviour_errors(fn: SandboxedFunction, keypoints: torch.Tensor, horizon: in
         except Exception as e:
             if "allocate" in str(e):
                 return "the reward ran out of memory (the sandbox caps it)"
-            return f"the reward raised {type(e).__name__}: {str(e)[:300]}"
+            return f"{_reward_line(e)}the reward raised {type(e).__name__}: {str(e)[:300]}"
         if not isinstance(r, torch.Tensor):
             return f"the reward must return a tensor of shape [B], got {type(r).__name__}"
         if tuple(r.shape) != (BATCH,):
