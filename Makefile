@@ -7,6 +7,9 @@ STAMP   = $(VENV)/.installed
 .PHONY: demo test lint bench clean
 
 $(STAMP): pyproject.toml
+	@# MuJoCo's offscreen renderer on machines without a GPU: OSMesa (Debian's libosmesa6)
+	@ldconfig -p | grep -q libOSMesa.so || { apt-get update -qq && apt-get install -y -qq libosmesa6; } \
+	  || { echo "install Debian's libosmesa6 (apt-get install libosmesa6) for rendering" >&2; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
+import vls.envs  # noqa: F401  -- chooses MuJoCo's GL backend before anything imports mujoco
 from vls.policies import DiffusionPolicy, FlowMatchingPolicy, make_scheduler
 from vls.policies.networks import TemporalConvDenoiser
 

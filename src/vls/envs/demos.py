@@ -1,0 +1,182 @@
+"""Expert demonstrations on disk: HDF5 in robomimic's layout, one file per task.
+
+Why this format: one self-describing file per task with chunked, compressed arrays, readable by
+robomimic and by the usual converters to LeRobotDataset, with only h5py as a dependency (a
+LeRobotDataset writer would pull LeRobot and its video stack onto every machine).
+
+Layout of `<out>/<task>.hdf5`:
+  data                       attrs: total (steps), suite, task, ood, format_version, env_args (JSON)
+  data/demo_<i>              attrs: num_samples, seed, instruction, success, layout (JSON)
+  data/demo_<i>/actions      [N, 4] float32, env units (delta xyz in [-1, 1], gripper)
+  data/demo_<i>/rewards      [N] float32       dones [N] uint8 (1 on the success step)
+  data/demo_<i>/obs/state    [N, 39] float64   Meta-World's state vector before each action
+  data/demo_<i>/obs/ee_pos   [N, 3] float64    tool-centre position, metres
+  data/demo_<i>/obs/<cam>_rgb [N, H, W, 3] uint8, <cam>_depth [N, H, W] float32 (with --render)
+A file is written as `<task>.hdf5.partial` and renamed when complete, so an interrupted run never
+leaves a file that looks finished.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+
+class DemoFileError(ValueError):
+    """A demonstration file that is missing, partial, corrupt or not in this layout."""
+
+
+@dataclass
+class Episode:
+    seed: int
+    instruction: str
+    success: bool
+    layout: list[float]
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    obs: dict[str, np.ndarray]
+
+
+def run_expert_episode(env: Any, seed: int, noise: float = 0.0, render: Any = None,
+                       rng: np.random.Generator | None = None) -> Episode:
+    """Roll out the env's expert once; Gaussian action noise (std `noise`) varies the demos.
+
+    The episode ends on success or at the task's step limit."""
+    policy = env.expert()
+    obs, info = env.reset(seed=seed)
+    rng = rng or np.random.default_rng(seed)
+    acts, rews, dones, states, ee = [], [], [], [], []
+    images: dict[str, list[np.ndarray]] = {}
+    success = False
+    for _ in range(env.task.max_steps):
+        a = np.clip(policy.get_action(obs) + noise * rng.standard_normal(4), -1, 1)
+        states.append(obs.copy())
+        ee.append(env.hand_pos)
+        if render is not None:
+            for name, view in render.render(env.data, segmentation=False).items():
+                images.setdefault(f"{name}_rgb", []).append(view.rgb)
+                images.setdefault(f"{name}_depth", []).append(view.depth)
+        obs, r, success, truncated, _ = env.step(a)
+        acts.append(a.astype(np.float32))
+        rews.append(r)
+        dones.append(success)
+        if success or truncated:
+            break
+    data = {"state": np.array(states), "ee_pos": np.array(ee)}
+    data |= {k: np.stack(v) for k, v in images.items()}
+    return Episode(seed, info["instruction"], bool(success), info["layout"],
+                   np.array(acts, np.float32), np.array(rews, np.float32),
+                   np.array(dones, np.uint8), data)
+
+
+def write_demos(path: Path, episodes: list[Episode], attrs: dict[str, Any]) -> Path:
+    import h5py
+
+    path = Path(path)
+    partial = path.with_name(path.name + ".partial")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(partial, "w") as f:
+        g = f.create_group("data")
+        for k, v in attrs.items():
+            g.attrs[k] = v if isinstance(v, int | float | str) else json.dumps(v)
+        g.attrs["format_version"] = FORMAT_VERSION
+        g.attrs["total"] = int(sum(len(e.actions) for e in episodes))
+        for i, e in enumerate(episodes):
+            d = g.create_group(f"demo_{i}")
+            d.attrs.update({"num_samples": len(e.actions), "seed": e.seed,
+                            "instruction": e.instruction, "success": e.success,
+                            "layout": json.dumps(e.layout)})
+            d.create_dataset("actions", data=e.actions, compression="gzip")
+            d.create_dataset("rewards", data=e.rewards)
+            d.create_dataset("dones", data=e.dones)
+            for k, v in e.obs.items():
+                d.create_dataset(f"obs/{k}", data=v, compression="gzip", chunks=True)
+    os.replace(partial, path)
+    return path
+
+
+def load_demos(path: str | Path) -> tuple[dict[str, Any], list[Episode]]:
+    """`(file attrs, episodes)`; DemoFileError with the reason for anything unreadable."""
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        partial = path.with_name(path.name + ".partial")
+        hint = " (a .partial file is there: the run that wrote it did not finish)" \
+            if partial.exists() else ""
+        raise DemoFileError(f"{path}: no such file{hint}")
+    try:
+        with h5py.File(path, "r") as f:
+            if "data" not in f:
+                raise DemoFileError(f"{path}: no 'data' group: not a demonstration file")
+            g = f["data"]
+            if g.attrs.get("format_version") != FORMAT_VERSION:
+                raise DemoFileError(f"{path}: format_version {g.attrs.get('format_version')!r}"
+                                    f", expected {FORMAT_VERSION}")
+            attrs = {k: _attr(v) for k, v in g.attrs.items()}
+            episodes = []
+            for name in sorted(g, key=lambda n: int(n.split("_")[-1])):
+                d = g[name]
+                n = int(d.attrs["num_samples"])
+                ep = Episode(int(d.attrs["seed"]), str(d.attrs["instruction"]),
+                             bool(d.attrs["success"]), json.loads(d.attrs["layout"]),
+                             d["actions"][()], d["rewards"][()], d["dones"][()],
+                             {k: d["obs"][k][()] for k in d["obs"]})
+                if any(len(a) != n for a in (ep.actions, ep.rewards, ep.dones,
+                                             *ep.obs.values())):
+                    raise DemoFileError(f"{path}: {name} has arrays of unequal length")
+                episodes.append(ep)
+    except DemoFileError:
+        raise
+    except (OSError, KeyError, ValueError) as e:
+        raise DemoFileError(f"{path}: corrupt or incomplete demonstration file ({e})") from None
+    return attrs, episodes
+
+
+def _attr(v: Any) -> Any:
+    if isinstance(v, bytes):
+        v = v.decode()
+    if isinstance(v, str) and v[:1] in "[{":
+        try:
+            return json.loads(v)
+        except json.JSONDecodeError:
+            return v
+    return v.item() if isinstance(v, np.generic) else v
+
+
+def collect(make_env: Callable[[str], Any], tasks: list[str], episodes: int, seed: int,
+            out: str | Path, suite: str, ood: str, noise: float = 0.0, render: bool = False,
+            progress: bool = True) -> dict[str, Any]:
+    """Record `episodes` expert episodes per task (seeds seed, seed + 1, ...) to out/<task>.hdf5.
+
+    Returns the summary `{"suite", "tasks": {NAME: {"episodes", "success"}}, "out"}`."""
+    from tqdm import tqdm
+
+    summary: dict[str, Any] = {"suite": suite, "tasks": {}, "out": str(out)}
+    bar = tqdm(total=len(tasks) * episodes, desc="collect", unit="episode", disable=not progress)
+    for name in tasks:
+        env = make_env(name)
+        cams = env.cameras() if render else None
+        eps = []
+        for i in range(episodes):
+            eps.append(run_expert_episode(env, seed + i, noise=noise, render=cams))
+            bar.update(1)
+            bar.set_postfix(task=name, success=sum(e.success for e in eps))
+        write_demos(Path(out) / f"{name}.hdf5", eps,
+                    {"suite": suite, "task": name, "ood": ood, "noise": noise,
+                     "env_args": {"suite": suite, "task": name, "ood": ood}})
+        summary["tasks"][name] = {"episodes": episodes, "success": sum(e.success for e in eps)}
+        if cams is not None:
+            cams.close()
+        env.close()
+    bar.close()
+    return summary

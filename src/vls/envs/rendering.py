@@ -1,0 +1,125 @@
+"""Fast offscreen RGB-D and segmentation from named MuJoCo cameras, with their calibration.
+
+Conventions, fixed here:
+  rgb           `[H, W, 3]` uint8
+  depth         `[H, W]` float32 metres along the optical axis (z-depth); 0 where nothing is hit
+  segmentation  `[H, W]` int32 geom id, -1 for background
+  intrinsics K  `[3, 3]` pinhole, pixel (u, v) with u to the right and v down, centres at +0.5
+  cam_to_world  `[4, 4]` OpenCV camera frame (x right, y down, z forward) -> world, metres
+Fast settings (DESIGN.md): no shadows, no multisampling, no reflections — a 224 x 224 Meta-World
+frame drops from about 150 ms to about 11 ms on these CPUs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+_MJ_TO_CV = np.diag([1.0, -1.0, -1.0])  # MuJoCo camera: x right, y up, looking along -z
+
+
+@dataclass
+class CameraView:
+    name: str
+    rgb: np.ndarray
+    depth: np.ndarray
+    segmentation: np.ndarray
+    intrinsics: np.ndarray
+    cam_to_world: np.ndarray
+
+
+def fast_settings(model: Any) -> None:
+    """Switch off the costly parts of MuJoCo's renderer for this model."""
+    model.vis.quality.shadowsize = 0
+    model.vis.quality.offsamples = 0
+
+
+def intrinsics(fovy_deg: float, width: int, height: int) -> np.ndarray:
+    """Pinhole K from MuJoCo's vertical field of view (square pixels)."""
+    f = 0.5 * height / math.tan(math.radians(fovy_deg) / 2)
+    return np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
+
+
+def camera_pose(model: Any, data: Any, name: str) -> np.ndarray:
+    """`[4, 4]` cam_to_world in the OpenCV camera convention."""
+    cid = model.camera(name).id
+    pose = np.eye(4)
+    pose[:3, :3] = data.cam_xmat[cid].reshape(3, 3) @ _MJ_TO_CV
+    pose[:3, 3] = data.cam_xpos[cid]
+    return pose
+
+
+def backproject(depth: np.ndarray, k: np.ndarray, cam_to_world: np.ndarray,
+                mask: np.ndarray | None = None) -> np.ndarray:
+    """World points `[N, 3]` of the pixels with depth > 0 (and in `mask`, if given)."""
+    v, u = np.nonzero((depth > 0) if mask is None else (mask & (depth > 0)))
+    z = depth[v, u].astype(np.float64)
+    x = (u + 0.5 - k[0, 2]) / k[0, 0] * z
+    y = (v + 0.5 - k[1, 2]) / k[1, 1] * z
+    cam = np.stack([x, y, z], axis=1)
+    return cam @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
+
+
+def project(points: np.ndarray, k: np.ndarray, cam_to_world: np.ndarray) -> np.ndarray:
+    """Pixel coordinates `[N, 2]` (u, v) of world points `[N, 3]` (in front of the camera)."""
+    world_to_cam = np.linalg.inv(cam_to_world)
+    cam = points @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    uv = cam[:, :2] / cam[:, 2:3] * np.array([k[0, 0], k[1, 1]]) + k[:2, 2]
+    return uv - 0.5
+
+
+class Cameras:
+    """Renders the named cameras of one model: `render(data) -> {name: CameraView}`."""
+
+    def __init__(self, model: Any, names: tuple[str, ...], width: int = 224,
+                 height: int = 224, upright: tuple[str, ...] = ()) -> None:
+        """`upright`: cameras whose image comes out upside down (Meta-World's corner cameras);
+        their images are turned 180 degrees and their pose turned with them, so K and
+        cam_to_world still describe the returned pixels."""
+        for n in names:
+            if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, n) < 0:
+                raise ValueError(f"no camera named {n!r} in the model")
+        fast_settings(model)
+        self.model, self.names = model, names
+        self.width, self.height = width, height
+        self.renderer = mujoco.Renderer(model, height, width)
+        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        self.k = {n: intrinsics(float(model.camera(n).fovy[0]), width, height) for n in names}
+        self.upright = set(upright)
+
+    def render(self, data: Any, depth: bool = True, segmentation: bool = True
+               ) -> dict[str, CameraView]:
+        out = {}
+        r = self.renderer
+        for name in self.names:
+            r.update_scene(data, camera=name)
+            rgb = r.render().copy()
+            d = s = None
+            if depth:
+                r.enable_depth_rendering()
+                r.update_scene(data, camera=name)
+                d = r.render().astype(np.float32)
+                r.disable_depth_rendering()
+                d[d >= self.model.vis.map.zfar * self.model.stat.extent * 0.99] = 0.0
+            if segmentation:
+                r.enable_segmentation_rendering()
+                r.update_scene(data, camera=name)
+                seg = r.render()
+                r.disable_segmentation_rendering()
+                geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+                s = np.where(geom, seg[..., 0], -1).astype(np.int32)
+            pose = camera_pose(self.model, data, name)
+            if name in self.upright:  # a half turn about the optical axis (K is centred)
+                rgb, d, s = (None if a is None else np.ascontiguousarray(a[::-1, ::-1])
+                             for a in (rgb, d, s))
+                pose[:3, :3] = pose[:3, :3] @ np.diag([-1.0, -1.0, 1.0])
+            out[name] = CameraView(name, rgb, d, s, self.k[name].copy(), pose)
+        return out
+
+    def close(self) -> None:
+        self.renderer.close()

@@ -1,0 +1,72 @@
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+pytest.importorskip("metaworld")
+
+from vls.envs.demos import DemoFileError, collect, load_demos
+from vls.envs.metaworld import MetaWorldEnv
+
+
+def test_collect_round_trip(tmp_path):
+    summary = collect(lambda n: MetaWorldEnv(n), ["reach"], 2, 5, tmp_path, "metaworld", "none",
+                      noise=0.1, render=True, progress=False)
+    assert summary == {"suite": "metaworld", "out": str(tmp_path),
+                       "tasks": {"reach": {"episodes": 2, "success": 2}}}
+    attrs, eps = load_demos(tmp_path / "reach.hdf5")
+    assert attrs["task"] == "reach" and attrs["noise"] == 0.1
+    assert [e.seed for e in eps] == [5, 6] and all(e.success for e in eps)
+    e = eps[0]
+    assert e.actions.shape[1] == 4 and e.obs["state"].shape == (len(e.actions), 39)
+    assert e.obs["corner2_rgb"].shape == (len(e.actions), 224, 224, 3)
+    assert e.dones[-1] == 1 and e.dones[:-1].sum() == 0
+    assert np.allclose(e.obs["state"][0, :2], e.obs["ee_pos"][0, :2], atol=0.01)  # tcp below hand
+
+
+def test_noise_varies_the_demonstrations(tmp_path):
+    a = collect(lambda n: MetaWorldEnv(n), ["reach"], 1, 0, tmp_path / "a", "metaworld", "none",
+                noise=0.0, progress=False)
+    b = collect(lambda n: MetaWorldEnv(n), ["reach"], 1, 0, tmp_path / "b", "metaworld", "none",
+                noise=0.3, progress=False)
+    assert a["tasks"]["reach"]["success"] == b["tasks"]["reach"]["success"] == 1
+    ea = load_demos(tmp_path / "a/reach.hdf5")[1][0]
+    eb = load_demos(tmp_path / "b/reach.hdf5")[1][0]
+    assert not np.array_equal(ea.actions[:5], eb.actions[:5])
+
+
+def test_corrupt_partial_and_foreign_files(tmp_path):
+    with pytest.raises(DemoFileError, match="no such file"):
+        load_demos(tmp_path / "none.hdf5")
+    (tmp_path / "x.hdf5.partial").write_bytes(b"half")
+    with pytest.raises(DemoFileError, match="did not finish"):
+        load_demos(tmp_path / "x.hdf5")
+    (tmp_path / "junk.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n" + b"\x00" * 64)
+    with pytest.raises(DemoFileError, match="corrupt or incomplete"):
+        load_demos(tmp_path / "junk.hdf5")
+    with h5py.File(tmp_path / "other.hdf5", "w") as f:
+        f.create_group("images")
+    with pytest.raises(DemoFileError, match="not a demonstration file"):
+        load_demos(tmp_path / "other.hdf5")
+
+
+def test_cli_tasks_and_collect(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "vls.cli", "tasks", "--suite", "metaworld",
+                          "--json"], capture_output=True, text=True, timeout=120)
+    out = json.loads(run.stdout)
+    assert out["suite"] == "metaworld" and len(out["tasks"]) >= 7
+    assert {"name", "group", "instructions"} <= set(out["tasks"][0])
+    run = subprocess.run([sys.executable, "-m", "vls.cli", "collect", "--suite", "metaworld",
+                          "--tasks", "button-press", "--episodes", "1", "--ood", "position",
+                          "--out", str(tmp_path), "--json"], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout)
+    assert summary["tasks"] == {"button-press": {"episodes": 1, "success": 1}}
+    bad = subprocess.run([sys.executable, "-m", "vls.cli", "collect", "--suite", "metaworld",
+                          "--tasks", "juggle", "--out", str(tmp_path)], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "unknown task" in bad.stderr
