@@ -1,8 +1,8 @@
 """Scene layouts: the training distribution and the named out-of-distribution perturbations.
 
-Training (`none`): each part's base within +-1.5-3 cm (x) / +-2 cm (y) of its default place, the other
-parts' states random (drawer open or closed, window left or right, lever up or down), cubes
-anywhere in x in [-0.2, 0.15], y in [0.50, 0.64] (at least 8 cm apart). Perturbations:
+Training (`none`): each part's base within +-1.5-3 cm (x) / +-2 cm (y) of its default place,
+the other parts' states random (drawer open or closed, window left or right, lever up or down),
+cubes anywhere in x in [-0.2, 0.15], y in [0.50, 0.64] (at least 8 cm apart). Perturbations:
   position     cubes at y in [0.70, 0.78] (behind the training box) and the parts swapped
                left / right (mirrored in x about where each is worked)
   distractor   the three distractor objects (unseen colours and shapes) placed among the cubes

@@ -84,10 +84,11 @@ def compose(root: Path) -> str:
         f'rgba="{r} {g} {b} 1" mass="0.05" friction="2 0.1 0.002" condim="4"/></body>'
         for c, (r, g, b) in CUBES.items())
     distractors = "\n".join(
-        f'<body name="{n.replace(" ", "_")}" pos="{0.2 * i} 0 {PARKED_Z}">'
-        f'<freejoint name="{n.replace(" ", "_")}_free"/>{INERTIA}<geom name="{n.replace(" ", "_")}" '
-        f'{shape} rgba="{r} {g} {b} 1" mass="0.05" condim="4"/></body>'
-        for i, (n, (shape, (r, g, b))) in enumerate(DISTRACTORS.items()))
+        f'<body name="{key}" pos="{0.2 * i} 0 {PARKED_Z}"><freejoint name="{key}_free"/>'
+        f'{INERTIA}<geom name="{key}" {shape} rgba="{r} {g} {b} 1" mass="0.05" condim="4"/>'
+        f'</body>'
+        for i, (key, (shape, (r, g, b))) in enumerate(
+            (n.replace(" ", "_"), v) for n, v in DISTRACTORS.items()))
     deps = ["drawer", "window", "buttonbox", "lever", "xyz_base"]
     includes = "\n".join(f'<include file="../objects/assets/{d}_dependencies.xml"/>'
                          for d in deps)
