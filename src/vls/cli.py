@@ -39,45 +39,45 @@ def _rewards_compile(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
-SUITES = ("metaworld",)  # the tabletop suite joins when its scene lands
-
-
 def _tasks(args: argparse.Namespace) -> int:
-    from vls.envs.metaworld import TASKS
+    from vls.envs.suites import get_suite
 
-    tasks = [{"name": t.name, "group": t.group, "instructions": list(t.instructions)}
-             for t in TASKS.values()]
+    suite = get_suite(args.suite)
+    tasks = [{"name": n, "group": t.group, "instructions": list(t.instructions)}
+             for n, t in suite.tasks.items()]
     if args.json:
         print(json.dumps({"suite": args.suite, "tasks": tasks}))
     else:
         for t in tasks:
-            print(f"{t['name']:14s} {t['group']:12s} {' | '.join(t['instructions'])}")
+            print(f"{t['name']:20s} {t['group']:12s} {' | '.join(t['instructions'])}")
     return 0
 
 
 def _collect(args: argparse.Namespace) -> int:
     from vls.envs.demos import collect
-    from vls.envs.metaworld import OOD_KINDS, TASKS, EnvError, MetaWorldEnv
+    from vls.envs.suites import get_suite
 
-    names = sorted(TASKS) if args.tasks == "all" else args.tasks.split(",")
-    unknown = [n for n in names if n not in TASKS]
-    if unknown or args.ood not in OOD_KINDS:
-        bad = f"unknown task(s) {unknown}; known: {sorted(TASKS)}" if unknown else (
-            f"--ood {args.ood!r} is not available for {args.suite}; known: {list(OOD_KINDS)}")
+    suite = get_suite(args.suite)
+    names = sorted(suite.tasks) if args.tasks == "all" else args.tasks.split(",")
+    unknown = [n for n in names if n not in suite.tasks]
+    if unknown or args.ood not in suite.ood_kinds:
+        bad = f"unknown task(s) {unknown}; known: {sorted(suite.tasks)}" if unknown else (
+            f"--ood {args.ood!r} is not available for {args.suite}; known: "
+            f"{list(suite.ood_kinds)}")
         print(f"error: {bad}", file=sys.stderr)
         return 2
     try:
-        summary = collect(lambda n: MetaWorldEnv(n, args.ood), names, args.episodes, args.seed,
-                          args.out, args.suite, args.ood, noise=args.noise, render=args.render,
-                          progress=not args.json and sys.stderr.isatty())
-    except (EnvError, OSError) as e:
+        summary = collect(lambda n: suite.make_env(n, args.ood), names, args.episodes,
+                          args.seed, args.out, args.suite, args.ood, noise=args.noise,
+                          render=args.render, progress=not args.json and sys.stderr.isatty())
+    except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps(summary))
     else:
         for name, row in summary["tasks"].items():
-            print(f"{name:14s} {row['success']}/{row['episodes']} successful -> "
+            print(f"{name:20s} {row['success']}/{row['episodes']} successful -> "
                   f"{args.out}/{name}.hdf5")
     return 0
 
@@ -115,15 +115,17 @@ def build_parser() -> argparse.ArgumentParser:
     comp.set_defaults(func=_rewards_compile)
 
     tasks = sub.add_parser("tasks", help="list a suite's tasks, groups and instructions")
-    tasks.add_argument("--suite", choices=SUITES, required=True)
+    tasks.add_argument("--suite", choices=("tabletop", "metaworld"), required=True)
     tasks.add_argument("--json", action="store_true")
     tasks.set_defaults(func=_tasks)
 
     col = sub.add_parser("collect", help="record expert demonstrations (HDF5, robomimic layout)")
-    col.add_argument("--suite", choices=SUITES, required=True)
+    col.add_argument("--suite", choices=("tabletop", "metaworld"), required=True)
     col.add_argument("--tasks", default="all", help="comma-separated names, or all")
     col.add_argument("--episodes", type=_positive, default=10)
-    col.add_argument("--ood", default="none", help="none | position")
+    col.add_argument("--ood", default="none",
+                     help="none | position | distractor | appearance | instruction (tabletop); "
+                          "none | position (metaworld)")
     col.add_argument("--seed", type=_non_negative, default=0, help="first episode's seed")
     col.add_argument("--out", required=True, help="output folder: one <task>.hdf5 per task")
     col.add_argument("--noise", type=float, default=0.0,

@@ -10,8 +10,8 @@ from vls.envs.rendering import backproject, project
 
 
 def rollout(env, seed):
-    policy = env.expert()
     obs, _ = env.reset(seed=seed)
+    policy = env.expert(seed=seed)
     for _ in range(env.task.max_steps):
         obs, _, success, truncated, _ = env.step(policy.get_action(obs))
         if success or truncated:

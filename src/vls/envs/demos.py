@@ -9,7 +9,8 @@ Layout of `<out>/<task>.hdf5`:
   data/demo_<i>              attrs: num_samples, seed, instruction, success, layout (JSON)
   data/demo_<i>/actions      [N, 4] float32, env units (delta xyz in [-1, 1], gripper)
   data/demo_<i>/rewards      [N] float32       dones [N] uint8 (1 on the success step)
-  data/demo_<i>/obs/state    [N, 39] float64   Meta-World's state vector before each action
+  data/demo_<i>/obs/state    [N, S] float64    the env's state vector before each action
+                             (Meta-World: 39; tabletop: 41, fields in `tabletop.env.STATE_FIELDS`)
   data/demo_<i>/obs/ee_pos   [N, 3] float64    tool-centre position, metres
   data/demo_<i>/obs/<cam>_rgb [N, H, W, 3] uint8, <cam>_depth [N, H, W] float32 (with --render)
 A file is written as `<task>.hdf5.partial` and renamed when complete, so an interrupted run never
@@ -50,14 +51,14 @@ def run_expert_episode(env: Any, seed: int, noise: float = 0.0, render: Any = No
                        rng: np.random.Generator | None = None) -> Episode:
     """Roll out the env's expert once; Gaussian action noise (std `noise`) varies the demos.
 
-    The episode ends on success or at the task's step limit."""
-    policy = env.expert()
+    The episode ends on success or at the env's step limit (`env.max_steps`)."""
     obs, info = env.reset(seed=seed)
+    policy = env.expert(seed=seed)  # after reset: experts read the episode's layout
     rng = rng or np.random.default_rng(seed)
     acts, rews, dones, states, ee = [], [], [], [], []
     images: dict[str, list[np.ndarray]] = {}
     success = False
-    for _ in range(env.task.max_steps):
+    for _ in range(env.max_steps):
         a = np.clip(policy.get_action(obs) + noise * rng.standard_normal(4), -1, 1)
         states.append(obs.copy())
         ee.append(env.hand_pos)

@@ -176,8 +176,13 @@ class MetaWorldEnv(gym.Env):
         success = bool(info["success"])
         return obs, float(reward), success, bool(truncated), {**info, "success": success}
 
-    def expert(self) -> Any:
-        """Meta-World's scripted policy for this task: `.get_action(obs) -> [4]`."""
+    @property
+    def max_steps(self) -> int:
+        return self.task.max_steps
+
+    def expert(self, seed: int = 0) -> Any:
+        """Meta-World's scripted policy for this task: `.get_action(obs) -> [4]` (deterministic;
+        `seed` is accepted for the common interface)."""
         policies = importlib.import_module("metaworld.policies")
         return _Quiet(getattr(policies, self.task.policy)())
 

@@ -122,4 +122,19 @@ class Cameras:
         return out
 
     def close(self) -> None:
-        self.renderer.close()
+        """Free the renderer. mujoco's own `Renderer.close` destroys its GL context *before*
+        freeing its render context, so the GL objects are then deleted on whichever context is
+        current — another live renderer's — and that one renders garbage (seen with OSMesa when
+        a renderer is garbage-collected while a newer one works). Free in the safe order."""
+        r, self.renderer = getattr(self, "renderer", None), None
+        if r is None:
+            return
+        if getattr(r, "_gl_context", None) is not None:
+            r._gl_context.make_current()
+        if getattr(r, "_mjr_context", None) is not None:
+            r._mjr_context.free()
+            r._mjr_context = None
+        r.close()
+
+    def __del__(self) -> None:
+        self.close()

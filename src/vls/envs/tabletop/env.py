@@ -90,6 +90,9 @@ class TabletopEnv(gym.Env):
             key = n.replace(" ", "_")
             xy = layout.distractors.get(n)
             self._place_free(f"{key}_free", (*xy, 0.03) if xy else (0.2 * i, 0.0, PARKED_Z))
+            # parked below the floor: floating (gravity compensated) and colliding with nothing
+            m.body_gravcomp[m.body(key).id] = 0.0 if xy else 1.0
+            m.geom(key).contype = m.geom(key).conaffinity = 1 if xy else 0
         for c in CUBES:
             m.geom(f"{c}_cube").rgba[:3] = layout.cube_rgba.get(c, self._default_rgba[c][:3])
         m.mat_rgba[:] = self._default_mat
@@ -162,13 +165,14 @@ class TabletopEnv(gym.Env):
             body = self.model.body(self.model.geom_bodyid[g])
             while body.id and body.name not in {f"{p}_part" for p in PARTS} | {
                     f"{c}_cube" for c in CUBES} | {n.replace(" ", "_") for n in DISTRACTORS}:
-                body = self.model.body(body.parentid)
+                body = self.model.body(int(body.parentid[0]))
             if body.id:
                 labels[g] = body.name.replace("_part", "").replace("_", " ").replace(
                     "buttonbox", "button box")
         return labels
 
-    def expert(self, noise: float = 0.0, seed: int = 0) -> Any:
+    def expert(self, seed: int = 0, noise: float = 0.0) -> Any:
+        """The scripted expert for this episode (call after `reset`): `.get_action(obs)`."""
         from vls.envs.tabletop.experts import make_expert
 
         return make_expert(self, noise=noise, seed=seed)

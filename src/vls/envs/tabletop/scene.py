@@ -84,7 +84,8 @@ def compose(root: Path) -> str:
         f'rgba="{r} {g} {b} 1" mass="0.05" friction="2 0.1 0.002" condim="4"/></body>'
         for c, (r, g, b) in CUBES.items())
     distractors = "\n".join(
-        f'<body name="{key}" pos="{0.2 * i} 0 {PARKED_Z}"><freejoint name="{key}_free"/>'
+        f'<body name="{key}" pos="{0.2 * i} 0 {PARKED_Z}" gravcomp="1">'
+        f'<freejoint name="{key}_free"/>'
         f'{INERTIA}<geom name="{key}" {shape} rgba="{r} {g} {b} 1" mass="0.05" condim="4"/>'
         f'</body>'
         for i, (key, (shape, (r, g, b))) in enumerate(
@@ -97,7 +98,7 @@ def compose(root: Path) -> str:
   {includes}
   <worldbody>
     <include file="../objects/assets/xyz_base.xml"/>
-    <camera name="front" pos="0 -0.25 0.95" xyaxes="1 0 0 0 0.62 0.78" fovy="55"/>
+    <camera name="front" pos="-0.7 0.05 1.0" xyaxes="0.650 -0.760 0 0.546 0.467 0.696" fovy="55"/>
     <camera name="overhead" pos="0 0.66 1.35" xyaxes="1 0 0 0 1 0" fovy="55"/>
     {bodies}
     {cubes}

@@ -91,7 +91,8 @@ def part_fraction(model, data, part: str) -> float:
     j = model.joint(JOINTS[part])
     lo, hi = j.range
     q = float(data.qpos[model.jnt_qposadr[j.id]])
-    return (q - lo) / (hi - lo) if PART_SIGN[part] > 0 else (hi - q) / (hi - lo)
+    f = (q - lo) / (hi - lo) if PART_SIGN[part] > 0 else (hi - q) / (hi - lo)
+    return min(1.0, max(0.0, f))  # soft joint limits let q pass a limit by a hair
 
 
 def fraction_to_q(model, part: str, fraction: float) -> float:
