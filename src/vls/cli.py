@@ -23,6 +23,29 @@ def _bench_steering(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_envs(args: argparse.Namespace) -> int:
+    from vls.evaluation import bench_envs
+
+    suites = ("tabletop", "metaworld") if args.suite == "all" else (args.suite,)
+    tasks = args.tasks.split(",") if args.tasks else None
+    try:
+        results = bench_envs.run(episodes=args.episodes, suites=suites, tasks=tasks,
+                                 progress=not args.json and sys.stderr.isatty())
+    except (KeyError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(results))
+        return 0
+    for suite, row in results["speed"].items():
+        print(suite, " ".join(f"{k}={v:.1f}" for k, v in row.items()))
+    for suite, table in results["success"].items():
+        for task, cells in table.items():
+            print(f"{suite:10s} {task:20s} " + " ".join(f"{k}={v}/{args.episodes}"
+                                                          for k, v in cells.items()))
+    return 0
+
+
 def _rewards_check(args: argparse.Namespace) -> int:
     from vls.rewards.cli import check_file
 
@@ -98,6 +121,13 @@ def build_parser() -> argparse.ArgumentParser:
     steering.add_argument("--plot", metavar="DIR",
                           help="also draw one steered chunk's trace per sampler to DIR/*.png")
     steering.set_defaults(func=_bench_steering)
+    envs = bench_sub.add_parser(
+        "envs", help="simulator steps/s, render time and expert success per task and shift")
+    envs.add_argument("--episodes", type=_positive, default=20)
+    envs.add_argument("--suite", choices=("all", "tabletop", "metaworld"), default="all")
+    envs.add_argument("--tasks", help="comma-separated task names of that suite (default all)")
+    envs.add_argument("--json", action="store_true")
+    envs.set_defaults(func=_bench_envs)
 
     rewards = sub.add_parser("rewards", help="reward programs: validate and compile")
     rewards_sub = rewards.add_subparsers(dest="rewards", required=True)

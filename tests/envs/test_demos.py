@@ -70,3 +70,15 @@ def test_cli_tasks_and_collect(tmp_path):
                           "--tasks", "juggle", "--out", str(tmp_path)], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "unknown task" in bad.stderr
+
+
+def test_bench_envs_smoke():
+    run = subprocess.run([sys.executable, "-m", "vls.cli", "bench", "envs", "--suite",
+                          "metaworld", "--tasks", "reach", "--episodes", "1", "--json"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    out = json.loads(run.stdout)
+    assert out["success"]["metaworld"]["reach"] == {"none": 1, "position": 1}
+    assert set(out["speed"]["metaworld"]) == {"steps_per_s", "steps_per_s_rgb",
+                                              "steps_per_s_rgbd_seg", "rgb_ms_per_frame",
+                                              "rgbd_seg_ms_per_frame"}

@@ -1,4 +1,4 @@
-"""Simulated benchmarks (Meta-World under position shifts; the CALVIN-like tabletop comes next).
+"""Simulated benchmarks: the CALVIN-like tabletop and Meta-World under position shifts.
 
 MuJoCo picks its OpenGL backend when it is first imported: this package defaults it to OSMesa
 (software rendering, Debian's libosmesa6), which works on machines without a GPU or display.

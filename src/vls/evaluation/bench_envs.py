@@ -1,0 +1,84 @@
+"""`vls bench envs`: simulator speed and expert success per task, in and out of distribution.
+
+Speed: environment steps per second of the expert loop without rendering, and with two 224 x 224
+cameras rendered (RGB only, and RGB + depth + segmentation) every step, plus the per-frame render
+time. Success: the scripted expert over `episodes` seeds per task and perturbation.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from tqdm import tqdm
+
+from vls.envs.suites import get_suite
+
+
+def _rollout(env: Any, seed: int, cams: Any = None, full: bool = False) -> tuple[bool, int]:
+    obs, _ = env.reset(seed=seed)
+    policy = env.expert(seed=seed)
+    for t in range(env.max_steps):
+        if cams is not None:
+            cams.render(env.data, depth=full, segmentation=full)
+        obs, _, success, truncated, _ = env.step(policy.get_action(obs))
+        if success or truncated:
+            return success, t + 1
+    return False, env.max_steps
+
+
+def speed(suite_name: str, task: str, episodes: int = 3) -> dict[str, float]:
+    suite = get_suite(suite_name)
+    env = suite.make_env(task, "none")
+    out = {}
+    cams = env.cameras()
+    for key, c, full in (("steps_per_s", None, False), ("steps_per_s_rgb", cams, False),
+                         ("steps_per_s_rgbd_seg", cams, True)):
+        steps, t0 = 0, time.perf_counter()
+        for s in range(episodes):
+            steps += _rollout(env, s, c, full)[1]
+        out[key] = steps / (time.perf_counter() - t0)
+    n_cam = len(cams.names)
+    t0 = time.perf_counter()
+    for _ in range(20):
+        cams.render(env.data, depth=False, segmentation=False)
+    out["rgb_ms_per_frame"] = 1e3 * (time.perf_counter() - t0) / (20 * n_cam)
+    t0 = time.perf_counter()
+    for _ in range(10):
+        cams.render(env.data)
+    out["rgbd_seg_ms_per_frame"] = 1e3 * (time.perf_counter() - t0) / (10 * n_cam)
+    cams.close()
+    return out
+
+
+def success(suite_name: str, episodes: int, progress: bool = False,
+            tasks: list[str] | None = None) -> dict[str, dict]:
+    suite = get_suite(suite_name)
+    names = sorted(suite.tasks) if tasks is None else tasks
+    table: dict[str, dict] = {}
+    bar = tqdm(total=len(names) * len(suite.ood_kinds) * episodes, disable=not progress,
+               desc=f"experts {suite_name}", unit="episode")
+    for task in names:
+        table[task] = {}
+        for ood in suite.ood_kinds:
+            env = suite.make_env(task, ood)
+            wins = 0
+            for s in range(episodes):
+                wins += _rollout(env, s)[0]
+                bar.update(1)
+            table[task][ood] = wins
+    bar.close()
+    return table
+
+
+SPEED_TASK = {"tabletop": "lift-red", "metaworld": "pick-place"}
+
+
+def run(episodes: int = 20, progress: bool = False, suites: tuple[str, ...] = ("tabletop",
+        "metaworld"), tasks: list[str] | None = None) -> dict[str, Any]:
+    """`{"speed": {suite: {...}}, "success": {suite: {task: {ood: wins}}}, ...}`."""
+    from vls.evaluation.bench_steering import machine
+
+    return {"speed": {s: speed(s, tasks[0] if tasks else SPEED_TASK[s]) for s in suites},
+            "success": {s: success(s, episodes, progress, tasks) for s in suites},
+            "episodes": episodes, "machine": machine()}
