@@ -130,6 +130,17 @@ def test_perturbations_are_really_out_of_distribution():
     app.reset(seed=0)
     base.reset(seed=0)
     assert not np.allclose(app.model.geom("red_cube").rgba, base.model.geom("red_cube").rgba)
+    lift = TabletopEnv("lift-blue", "instruction")
+    said = set()
+    for s in range(12):
+        _, info = lift.reset(seed=s)
+        said.add(info["instruction"])
+        if "most" in info["instruction"] or "middle" in info["instruction"]:
+            xs = sorted(lift.layout.cubes, key=lambda c: lift.layout.cubes[c][0])
+            where = {"leftmost": 0, "middle": 1, "rightmost": 2}[info["instruction"].split()[2]]
+            assert xs[where] == "blue"
+    assert any("most" in p or "middle" in p for p in said)
+    assert not said & set(TASKS["lift-blue"].instructions)
     ins = TabletopEnv("open-drawer", "instruction")
     phrasings = {ins.reset(seed=s)[1]["instruction"] for s in range(10)}
     assert phrasings <= set(TASKS["open-drawer"].held_out)

@@ -64,7 +64,7 @@ def success(suite_name: str, episodes: int, progress: bool = False,
             env = suite.make_env(task, ood)
             wins = 0
             for s in range(episodes):
-                wins += _rollout(env, s)[0]
+                wins += int(bool(_rollout(env, s)[0]))
                 bar.update(1)
             table[task][ood] = wins
     bar.close()

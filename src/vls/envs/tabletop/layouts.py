@@ -7,7 +7,8 @@ cubes anywhere in x in [-0.2, 0.15], y in [0.50, 0.64] (at least 8 cm apart). Pe
                left / right (mirrored in x about where each is worked)
   distractor   the three distractor objects (unseen colours and shapes) placed among the cubes
   appearance   cubes recoloured to unseen shades and the parts' materials recoloured
-  instruction  a phrasing held out of the training templates
+  instruction  a phrasing held out of the training templates, or (cube tasks, half the seeds)
+               the cube named by its place ("the leftmost cube") instead of its colour
 Each layout is a seeded, reproducible function of (task, ood, seed).
 """
 
@@ -79,7 +80,19 @@ def sample_layout(task: TabletopTask, ood: str, seed: int) -> Layout:
         layout.material_rgba = dict(PART_COLOURS)
     phrasings = task.held_out if ood == "instruction" else task.instructions
     layout.instruction = phrasings[int(rng.integers(len(phrasings)))]
+    if ood == "instruction" and task.cube is not None and rng.random() < 0.5:
+        layout.instruction = relational_instruction(task, cubes)
     return layout
+
+
+def relational_instruction(task: TabletopTask, cubes: dict[str, tuple[float, float]]) -> str:
+    """The task's cube named by where it is, not by its colour (a target form absent from the
+    training templates): "lift the leftmost cube", "push the middle cube to the right"."""
+    order = sorted(cubes, key=lambda c: cubes[c][0])
+    where = {0: "leftmost", len(order) - 1: "rightmost"}.get(order.index(task.cube), "middle")
+    if task.motion == "lift":
+        return f"lift the {where} cube"
+    return f"push the {where} cube to the {task.motion}"
 
 
 def in_training_range(layout: Layout) -> bool:
