@@ -46,6 +46,57 @@ def _bench_envs(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from vls.training.config import TrainConfigError, preset
+    from vls.training.trainer import train
+
+    try:
+        overrides = {"policy": args.policy, "seed": args.seed}
+        if args.steps:
+            overrides["steps"] = args.steps
+        cfg = preset(args.preset, **overrides)
+        summary = train(cfg, args.data, args.out, progress=not args.json and sys.stderr.isatty())
+    except (TrainConfigError, ValueError, FileNotFoundError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    last = summary["history"][-1] if summary["history"] else {}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"trained {args.policy} for {summary['step']} steps on {summary['train_windows']} "
+              f"windows ({', '.join(summary['tasks'])}): train loss {last.get('train_loss')}, "
+              f"val loss {last.get('val_loss')} -> {args.out}")
+    return 0
+
+
+def _rollout(args: argparse.Namespace) -> int:
+    from vls.envs.suites import get_suite
+    from vls.training.checkpoint import CheckpointError, load
+    from vls.training.runner import rollout
+
+    suite = get_suite(args.suite)
+    names = sorted(suite.tasks) if args.tasks == "all" else args.tasks.split(",")
+    unknown = [n for n in names if n not in suite.tasks]
+    if unknown or args.ood not in suite.ood_kinds:
+        print(f"error: unknown task(s) {unknown} or --ood {args.ood!r} for {args.suite}",
+              file=sys.stderr)
+        return 2
+    try:
+        ckpt = load(args.policy)
+    except CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    out = rollout(lambda n: suite.make_env(n, args.ood), names, ckpt, args.episodes, args.seed,
+                  progress=not args.json and sys.stderr.isatty())
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for name, row in out["tasks"].items():
+            done = ", ".join(f"{k}: {v}" for k, v in sorted(row["completed"].items()))
+            print(f"{name:20s} {row['success']}/{row['episodes']}  completed {{{done}}}")
+    return 0
+
+
 def _rewards_check(args: argparse.Namespace) -> int:
     from vls.rewards.cli import check_file
 
@@ -163,6 +214,27 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--render", action="store_true", help="also store RGB-D from 2 cameras")
     col.add_argument("--json", action="store_true")
     col.set_defaults(func=_collect)
+
+    tr = sub.add_parser("train", help="train a base policy on demonstrations")
+    tr.add_argument("--data", required=True, help="folder of <task>.hdf5 files (vls collect)")
+    tr.add_argument("--policy", choices=("diffusion", "flow"), default="diffusion")
+    tr.add_argument("--preset", default="small", help="small | tiny")
+    tr.add_argument("--out", required=True, help="checkpoint folder (resumed if it holds one)")
+    tr.add_argument("--steps", type=_positive, default=None)
+    tr.add_argument("--seed", type=_non_negative, default=0)
+    tr.add_argument("--json", action="store_true")
+    tr.set_defaults(func=_train)
+
+    ro = sub.add_parser("rollout", help="run an unsteered policy and report success")
+    ro.add_argument("--suite", choices=("tabletop", "metaworld"), required=True)
+    ro.add_argument("--tasks", default="all")
+    ro.add_argument("--policy", required=True, help="a checkpoint folder")
+    ro.add_argument("--episodes", type=_positive, default=10)
+    ro.add_argument("--ood", default="none")
+    ro.add_argument("--seed", type=_non_negative, default=1000,
+                    help="first episode's seed (default 1000: apart from the demos' 0, 1, ...)")
+    ro.add_argument("--json", action="store_true")
+    ro.set_defaults(func=_rollout)
     return parser
 
 

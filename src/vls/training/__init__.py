@@ -1,0 +1,1 @@
+"""Base-policy training: data windows, configs, the training loop, checkpoints, the runner."""

@@ -1,0 +1,149 @@
+"""Base-policy training: save/load exactness, loss goes down, determinism, bad checkpoints."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("metaworld")
+
+from vls.envs.demos import collect  # noqa: E402
+from vls.envs.metaworld import MetaWorldEnv  # noqa: E402
+from vls.training import checkpoint  # noqa: E402
+from vls.training.config import TrainConfigError, preset  # noqa: E402
+from vls.training.runner import PolicyRunner  # noqa: E402
+from vls.training.trainer import train  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos")
+    collect(lambda n: MetaWorldEnv(n), ["reach"], 6, 0, out, "metaworld", "none", noise=0.1,
+            progress=False)
+    return out
+
+
+@pytest.fixture(scope="module", params=["diffusion", "flow"])
+def trained(request, demos, tmp_path_factory):
+    out = tmp_path_factory.mktemp(f"ckpt-{request.param}")
+    summary = train(preset("tiny", policy=request.param, steps=300, val_every=100), demos, out,
+                    progress=False)
+    return out, summary
+
+
+def test_training_lowers_the_loss(trained):
+    _, summary = trained
+    hist = summary["history"]
+    assert len(hist) == 3 and hist[-1]["val_loss"] is not None
+    assert hist[-1]["train_loss"] < hist[0]["train_loss"] * 0.9
+    assert hist[-1]["val_loss"] < 1.0  # the noise target's variance is 1 (flow: 2)
+
+
+def test_save_load_round_trip_is_exact(trained, tmp_path):
+    out, _ = trained
+    ck = checkpoint.load(out)
+    again = checkpoint.load(checkpoint.save(tmp_path / "copy", ck.config, ck.normalizer,
+                                            ck.network, ck.step, ck.tasks))
+    for (k, a), (k2, b) in zip(ck.network.state_dict().items(),
+                               again.network.state_dict().items(), strict=True):
+        assert k == k2 and torch.equal(a, b)
+    assert again.config == ck.config and again.normalizer == ck.normalizer
+    cond = torch.randn(1, ck.config.n_obs * ck.config.obs_dim)
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    assert torch.equal(ck.policy().sample(cond, 2, g1), again.policy().sample(cond, 2, g2))
+
+
+def test_sampling_is_deterministic_for_a_seed(trained):
+    out, _ = trained
+    ck = checkpoint.load(out)
+    env = MetaWorldEnv("reach")
+
+    def actions(seed):
+        runner = PolicyRunner(ck, seed)
+        obs, _ = env.reset(seed=5)
+        acts = []
+        for _ in range(12):
+            a = runner.act(obs)
+            acts.append(a)
+            obs, *_ = env.step(a)
+        return np.stack(acts)
+
+    assert np.array_equal(actions(1), actions(1))
+    assert not np.array_equal(actions(1), actions(2))
+
+
+def test_bad_checkpoints_are_refused(trained, tmp_path):
+    out, _ = trained
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    with pytest.raises(checkpoint.CheckpointError, match="missing config.json"):
+        checkpoint.load(tmp_path)
+    w = bad / "model.safetensors"
+    data = bytearray(w.read_bytes())
+    data[-10] ^= 0xFF
+    w.write_bytes(bytes(data))
+    with pytest.raises(checkpoint.CheckpointError, match="do not match the hash"):
+        checkpoint.load(bad)
+    shutil.copy(out / "model.safetensors", w)
+    meta = json.loads((bad / "config.json").read_text())
+    meta["version"] = 99
+    (bad / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="version 99"):
+        checkpoint.load(bad)
+    meta["version"] = 1
+    meta["train"]["channels"] = [32, 64]  # the weights no longer fit
+    (bad / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="do not fit the config"):
+        checkpoint.load(bad)
+    meta["train"]["colour"] = "red"
+    (bad / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="incompatible config"):
+        checkpoint.load(bad)
+    (bad / "config.json").write_text("{broken")
+    with pytest.raises(checkpoint.CheckpointError, match="not valid JSON"):
+        checkpoint.load(bad)
+
+
+def test_resume_continues_the_run(demos, tmp_path):
+    cfg = preset("tiny", steps=100, save_every=50, val_every=50)
+    train(cfg, demos, tmp_path, progress=False)
+    first = checkpoint.load(tmp_path)
+    summary = train(cfg.replace(steps=150), demos, tmp_path, progress=False)
+    assert summary["step"] == 150 and [h["step"] for h in summary["history"]] == [50, 100, 150]
+    assert checkpoint.load(tmp_path).step == 150 > first.step
+    with pytest.raises(ValueError, match="another config"):
+        train(cfg.replace(lr=0.5), demos, tmp_path, progress=False)
+
+
+def test_config_validation():
+    with pytest.raises(TrainConfigError, match="unknown preset"):
+        preset("huge")
+    with pytest.raises(TrainConfigError, match="n_action_steps"):
+        preset("tiny", n_action_steps=99)
+    with pytest.raises(TrainConfigError, match="unknown training option"):
+        preset("tiny", colour=1)
+
+
+def test_cli_train_and_rollout(demos, tmp_path):
+    run = subprocess.run([sys.executable, "-m", "vls.cli", "train", "--data", str(demos),
+                          "--policy", "flow", "--preset", "tiny", "--steps", "60", "--out",
+                          str(tmp_path / "ck"), "--json"], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout)["step"] == 60
+    run = subprocess.run([sys.executable, "-m", "vls.cli", "rollout", "--suite", "metaworld",
+                          "--tasks", "reach", "--policy", str(tmp_path / "ck"), "--episodes",
+                          "2", "--json"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    row = json.loads(run.stdout)["tasks"]["reach"]
+    assert row["episodes"] == 2 and 0 <= row["success"] <= 2
+    assert set(row["completed"]) <= {"reach"}
+    bad = subprocess.run([sys.executable, "-m", "vls.cli", "rollout", "--suite", "metaworld",
+                          "--tasks", "reach", "--policy", str(tmp_path), "--episodes", "1"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1 and "not a vls policy checkpoint" in bad.stderr
