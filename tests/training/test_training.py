@@ -10,12 +10,12 @@ import torch
 
 pytest.importorskip("metaworld")
 
-from vls.envs.demos import collect  # noqa: E402
-from vls.envs.metaworld import MetaWorldEnv  # noqa: E402
-from vls.training import checkpoint  # noqa: E402
-from vls.training.config import TrainConfigError, preset  # noqa: E402
-from vls.training.runner import PolicyRunner  # noqa: E402
-from vls.training.trainer import train  # noqa: E402
+from vls.envs.demos import collect
+from vls.envs.metaworld import MetaWorldEnv
+from vls.training import checkpoint
+from vls.training.config import TrainConfigError, preset
+from vls.training.runner import PolicyRunner
+from vls.training.trainer import train
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The recipe for the bundled base policies in src/vls/checkpoints/ (issue 5).
+# Demonstrations: scripted experts with Gaussian action noise 0.1, seeds 0..N-1.
+# Usage: bash benchmarks/train_bundled.sh [WORK_DIR]   (about 30 minutes on 2 CPU cores)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+VLS=.venv/bin/vls
+WORK=${1:-runs/bundled}
+DEST=src/vls/checkpoints
+MW_TASKS="button-press drawer-open door-open window-open reach push pick-place"
+mkdir -p "$WORK" "$DEST"
+
+bundle() {  # copy a finished run without its optimizer state
+  mkdir -p "$DEST/$2"
+  cp "$1/model.safetensors" "$1/config.json" "$1/train_log.json" "$DEST/$2/"
+}
+
+for task in $MW_TASKS; do
+  $VLS collect --suite metaworld --tasks "$task" --episodes 50 --seed 0 --noise 0.1 \
+    --out "$WORK/demos-metaworld-$task" --json
+  $VLS train --data "$WORK/demos-metaworld-$task" --policy diffusion --preset small \
+    --steps 1500 --seed 0 --out "$WORK/metaworld-$task-diffusion" --json > /dev/null
+  bundle "$WORK/metaworld-$task-diffusion" "metaworld-$task-diffusion"
+done
+
+$VLS collect --suite tabletop --tasks all --episodes 30 --seed 0 --noise 0.1 \
+  --out "$WORK/demos-tabletop" --json
+for kind in diffusion flow; do
+  $VLS train --data "$WORK/demos-tabletop" --policy "$kind" --preset small --steps 3000 \
+    --seed 0 --out "$WORK/tabletop-play-$kind" --json > /dev/null
+  bundle "$WORK/tabletop-play-$kind" "tabletop-play-$kind"
+done
