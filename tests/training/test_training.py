@@ -81,7 +81,7 @@ def test_bad_checkpoints_are_refused(trained, tmp_path):
 
     bad = tmp_path / "bad"
     shutil.copytree(out, bad)
-    with pytest.raises(checkpoint.CheckpointError, match="missing config.json"):
+    with pytest.raises(checkpoint.CheckpointError, match=r"missing config\.json"):
         checkpoint.load(tmp_path)
     w = bad / "model.safetensors"
     data = bytearray(w.read_bytes())
