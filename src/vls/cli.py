@@ -81,13 +81,18 @@ def _rollout(args: argparse.Namespace) -> int:
         print(f"error: unknown task(s) {unknown} or --ood {args.ood!r} for {args.suite}",
               file=sys.stderr)
         return 2
+    default = {"metaworld": "metaworld-{task}-diffusion", "tabletop": "tabletop-play-diffusion"}
+    spec = args.policy or default[args.suite]
+    out: dict = {"tasks": {}}
     try:
-        ckpt = load(args.policy)
+        for name in names:  # a per-task default resolves per task; a given policy serves all
+            ckpt = load(spec.format(task=name))
+            part = rollout(lambda n: suite.make_env(n, args.ood), [name], ckpt, args.episodes,
+                           args.seed, progress=not args.json and sys.stderr.isatty())
+            out["tasks"] |= part["tasks"]
     except CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    out = rollout(lambda n: suite.make_env(n, args.ood), names, ckpt, args.episodes, args.seed,
-                  progress=not args.json and sys.stderr.isatty())
     if args.json:
         print(json.dumps(out))
     else:
@@ -228,7 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
     ro = sub.add_parser("rollout", help="run an unsteered policy and report success")
     ro.add_argument("--suite", choices=("tabletop", "metaworld"), required=True)
     ro.add_argument("--tasks", default="all")
-    ro.add_argument("--policy", required=True, help="a checkpoint folder")
+    ro.add_argument("--policy", default=None,
+                    help="checkpoint folder or bundled name (default: metaworld-<task>-diffusion"
+                         " for metaworld, tabletop-play-diffusion for tabletop)")
     ro.add_argument("--episodes", type=_positive, default=10)
     ro.add_argument("--ood", default="none")
     ro.add_argument("--seed", type=_non_negative, default=1000,

@@ -120,6 +120,13 @@ def test_resume_continues_the_run(demos, tmp_path):
         train(cfg.replace(lr=0.5), demos, tmp_path, progress=False)
 
 
+def test_names_resolve_to_bundled_checkpoints_or_fail_clearly(tmp_path):
+    with pytest.raises(checkpoint.CheckpointError, match="no such checkpoint folder or bundled"):
+        checkpoint.load("metaworld-juggle-diffusion")
+    for name in checkpoint.bundled_names():
+        assert checkpoint.resolve(name) == checkpoint.BUNDLED / name
+
+
 def test_config_validation():
     with pytest.raises(TrainConfigError, match="unknown preset"):
         preset("huge")
@@ -147,3 +154,14 @@ def test_cli_train_and_rollout(demos, tmp_path):
                           "--tasks", "reach", "--policy", str(tmp_path), "--episodes", "1"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 1 and "not a vls policy checkpoint" in bad.stderr
+
+
+@pytest.mark.parametrize("name", checkpoint.bundled_names() or ["(none bundled)"])
+def test_bundled_checkpoints_load_and_sample(name):
+    if name == "(none bundled)":
+        pytest.skip("no bundled checkpoints in this checkout")
+    ck = checkpoint.load(name)
+    cond = torch.zeros(1, ck.config.n_obs * ck.config.obs_dim)
+    chunk = ck.policy().sample(cond, 1, torch.Generator().manual_seed(0))
+    assert chunk.shape == (1, ck.config.horizon, ck.config.action_dim)
+    assert torch.isfinite(chunk).all()

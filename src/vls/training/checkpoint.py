@@ -75,8 +75,30 @@ def save(out: str | Path, cfg: TrainConfig, normalizer: Normalizer,
     return out
 
 
-def load(path: str | Path) -> Checkpoint:
-    path = Path(path)
+BUNDLED = Path(__file__).resolve().parent.parent / "checkpoints"
+
+
+def bundled_names() -> list[str]:
+    """Names of the checkpoints shipped with the package (`src/vls/checkpoints/<name>/`)."""
+    if not BUNDLED.is_dir():
+        return []
+    return sorted(p.name for p in BUNDLED.iterdir() if (p / "config.json").is_file())
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """A checkpoint folder: an existing path, else a bundled checkpoint's name."""
+    path = Path(name_or_path)
+    if path.exists():
+        return path
+    if (BUNDLED / str(name_or_path) / "config.json").is_file():
+        return BUNDLED / str(name_or_path)
+    raise CheckpointError(f"{name_or_path}: no such checkpoint folder or bundled policy; "
+                          f"bundled: {', '.join(bundled_names()) or 'none'}")
+
+
+def load(name_or_path: str | Path) -> Checkpoint:
+    """Load a checkpoint folder or a bundled policy by name (`metaworld-push-diffusion`)."""
+    path = resolve(name_or_path)
     cfg_file, weights = path / "config.json", path / "model.safetensors"
     for f in (cfg_file, weights):
         if not f.is_file():
