@@ -70,17 +70,13 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _rollout(args: argparse.Namespace) -> int:
-    from vls.envs.suites import get_suite
     from vls.training.checkpoint import CheckpointError, load
     from vls.training.runner import rollout
 
-    suite = get_suite(args.suite)
-    names = sorted(suite.tasks) if args.tasks == "all" else args.tasks.split(",")
-    unknown = [n for n in names if n not in suite.tasks]
-    if unknown or args.ood not in suite.ood_kinds:
-        print(f"error: unknown task(s) {unknown} or --ood {args.ood!r} for {args.suite}",
-              file=sys.stderr)
+    selected = _select_tasks(args)
+    if selected is None:
         return 2
+    suite, names = selected
     default = {"metaworld": "metaworld-{task}-diffusion", "tabletop": "tabletop-play-diffusion"}
     spec = args.policy or default[args.suite]
     out: dict = {"tasks": {}}
@@ -118,6 +114,22 @@ def _rewards_compile(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _select_tasks(args: argparse.Namespace):
+    """`(suite, task names)` from --suite / --tasks / --ood, or None after printing why not."""
+    from vls.envs.suites import get_suite
+
+    suite = get_suite(args.suite)
+    names = sorted(suite.tasks) if args.tasks == "all" else args.tasks.split(",")
+    unknown = [n for n in names if n not in suite.tasks]
+    if unknown or args.ood not in suite.ood_kinds:
+        bad = f"unknown task(s) {unknown}; known: {sorted(suite.tasks)}" if unknown else (
+            f"--ood {args.ood!r} is not available for {args.suite}; known: "
+            f"{list(suite.ood_kinds)}")
+        print(f"error: {bad}", file=sys.stderr)
+        return None
+    return suite, names
+
+
 def _tasks(args: argparse.Namespace) -> int:
     from vls.envs.suites import get_suite
 
@@ -134,17 +146,11 @@ def _tasks(args: argparse.Namespace) -> int:
 
 def _collect(args: argparse.Namespace) -> int:
     from vls.envs.demos import collect
-    from vls.envs.suites import get_suite
 
-    suite = get_suite(args.suite)
-    names = sorted(suite.tasks) if args.tasks == "all" else args.tasks.split(",")
-    unknown = [n for n in names if n not in suite.tasks]
-    if unknown or args.ood not in suite.ood_kinds:
-        bad = f"unknown task(s) {unknown}; known: {sorted(suite.tasks)}" if unknown else (
-            f"--ood {args.ood!r} is not available for {args.suite}; known: "
-            f"{list(suite.ood_kinds)}")
-        print(f"error: {bad}", file=sys.stderr)
+    selected = _select_tasks(args)
+    if selected is None:
         return 2
+    suite, names = selected
     try:
         summary = collect(lambda n: suite.make_env(n, args.ood), names, args.episodes,
                           args.seed, args.out, args.suite, args.ood, noise=args.noise,
