@@ -16,10 +16,12 @@ bundle() {  # copy a finished run without its optimizer state
 }
 
 for task in $MW_TASKS; do
-  $VLS collect --suite metaworld --tasks "$task" --episodes 50 --seed 0 --noise 0.1 \
+  episodes=50; steps=1500
+  if [ "$task" = push ]; then episodes=100; steps=3000; fi  # 50 / 1500 gave 11/20 in distribution
+  $VLS collect --suite metaworld --tasks "$task" --episodes "$episodes" --seed 0 --noise 0.1 \
     --out "$WORK/demos-metaworld-$task" --json
   $VLS train --data "$WORK/demos-metaworld-$task" --policy diffusion --preset small \
-    --steps 1500 --seed 0 --out "$WORK/metaworld-$task-diffusion" --json > /dev/null
+    --steps "$steps" --seed 0 --out "$WORK/metaworld-$task-diffusion" --json > /dev/null
   bundle "$WORK/metaworld-$task-diffusion" "metaworld-$task-diffusion"
 done
 
