@@ -4,7 +4,6 @@ Static rejections come from `check_source` (nothing runs); behavioural ones from
 checker process, which must survive (or be restarted) and leave this process untouched.
 """
 
-import os
 from pathlib import Path
 
 import pytest
@@ -181,7 +180,6 @@ def test_updates_never_change_the_callers_tensors():
 def test_corpus_is_large_and_harmless():
     assert len(STATIC) + len(RUNTIME) >= 40
     assert not CANARY.exists()
-    assert os.getpid() > 0  # still here: nothing crashed this process
 
 
 def test_checker_survives_a_hang_and_keeps_serving():

@@ -12,7 +12,6 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from safetensors.torch import load_file, save_file
 
@@ -130,9 +129,3 @@ def load(name_or_path: str | Path) -> Checkpoint:
     for p in net.parameters():
         p.requires_grad_(False)
     return Checkpoint(cfg, normalizer, net, int(meta.get("step", 0)), list(meta.get("tasks", [])))
-
-
-def describe(ckpt: Checkpoint) -> dict[str, Any]:
-    return {"policy": ckpt.config.policy, "step": ckpt.step, "tasks": ckpt.tasks,
-            "parameters": sum(p.numel() for p in ckpt.network.parameters())}
-
