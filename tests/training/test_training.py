@@ -120,6 +120,42 @@ def test_resume_continues_the_run(demos, tmp_path):
         train(cfg.replace(lr=0.5), demos, tmp_path, progress=False)
 
 
+def test_interrupted_run_resumes_to_the_same_weights(demos, tmp_path, monkeypatch):
+    """Kill after the first checkpoint, resume: raw weights, EMA, optimizer and noise all carry."""
+    from vls.training import trainer
+
+    cfg = preset("tiny", steps=60, save_every=30, val_every=30)
+    train(cfg, demos, tmp_path / "straight", progress=False)
+    real_save = trainer._save
+
+    def save_then_die(out, *args):
+        real_save(out, *args)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "_save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, demos, tmp_path / "killed", progress=False)
+    assert checkpoint.load(tmp_path / "killed").step == 30
+    monkeypatch.setattr(trainer, "_save", real_save)
+    train(cfg, demos, tmp_path / "killed", progress=False)
+    a = checkpoint.load(tmp_path / "straight").network.state_dict()
+    b = checkpoint.load(tmp_path / "killed").network.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_saved_network_is_the_weight_average(demos, tmp_path):
+    train(preset("tiny", steps=60, save_every=60), demos, tmp_path / "ema", progress=False)
+    train(preset("tiny", steps=60, save_every=60, ema_power=0.0), demos, tmp_path / "raw",
+          progress=False)
+    state = torch.load(tmp_path / "ema" / "train_state.pt", weights_only=False)
+    saved = checkpoint.load(tmp_path / "ema").network.state_dict()
+    raw = checkpoint.load(tmp_path / "raw").network.state_dict()
+    # same seed, same batches: the raw weights of both runs agree; the saved EMA ones do not
+    assert all(torch.equal(state["network"][k], raw[k]) for k in raw)
+    assert not all(torch.allclose(saved[k], raw[k]) for k in raw if raw[k].is_floating_point())
+    assert state["ema"]["optimization_step"] == 60
+
+
 def test_names_resolve_to_bundled_checkpoints_or_fail_clearly(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="no such checkpoint folder or bundled"):
         checkpoint.load("metaworld-juggle-diffusion")

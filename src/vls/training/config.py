@@ -43,6 +43,10 @@ class TrainConfig:
     save_every: int = 1000
     seed: int = 0
     obs_std_floor: float = 0.01  # state units (metres): constant dims do not explode
+    # EMA of the weights (the saved, sampled network), as in Diffusion Policy: decay
+    # 1 - (1 + step)^-ema_power, capped at ema_max_decay; ema_power 0 switches it off.
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -62,6 +66,8 @@ class TrainConfig:
         need(0.0 <= self.eta <= 1.0, "eta must be in [0, 1]")
         need(0.0 <= self.val_fraction < 0.5, "val_fraction must be in [0, 0.5)")
         need(self.lr > 0 and self.obs_std_floor > 0, "lr and obs_std_floor must be > 0")
+        need(self.ema_power >= 0 and 0 <= self.ema_max_decay < 1,
+             "ema_power must be >= 0 and ema_max_decay in [0, 1)")
         need(len(self.channels) >= 1 and all(c % 8 == 0 for c in self.channels),
              "channels must be multiples of 8 (GroupNorm)")
 

@@ -6,8 +6,10 @@ observation history):
              L = ||eps_theta(x_k, k, c) - eps||^2                      (DDPM)
   flow       t ~ U(0, 1), noise ~ N(0, I), x_t = t noise + (1 - t) a,
              L = ||v_theta(x_t, t, c) - (noise - a)||^2               (pi0 / LeRobot convention)
+The saved network is an exponential moving average of the trained weights (diffusers' `EMAModel`
+with warm-up, as Diffusion Policy trains), unless `ema_power` is 0; validation uses it too.
 Checkpoints every `save_every` steps (and at the end) to `out/`; a run finding a checkpoint and
-`train_state.pt` in `out/` resumes from them.
+`train_state.pt` in `out/` resumes from them (raw weights, EMA, optimizer, schedule, generator).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from diffusers.training_utils import EMAModel
 from tqdm import tqdm
 
 from vls.policies.diffusion import make_scheduler
@@ -73,16 +76,20 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, progress: bool = 
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)))
     g = torch.Generator().manual_seed(cfg.seed)
+    ema = EMAModel(net.parameters(), decay=cfg.ema_max_decay, use_ema_warmup=True,
+                   power=cfg.ema_power) if cfg.ema_power > 0 else None
     start, history = 0, []
     state_file = out / "train_state.pt"
     if state_file.exists() and (out / "config.json").exists():
         ck = checkpoint.load(out)
         if ck.config.replace(steps=cfg.steps) != cfg.replace(steps=cfg.steps):
             raise ValueError(f"{out} holds a run with another config; choose another --out")
-        net.load_state_dict(ck.network.state_dict())
+        state = torch.load(state_file, weights_only=False)
+        net.load_state_dict(state.get("network", ck.network.state_dict()))
         for p in net.parameters():
             p.requires_grad_(True)
-        state = torch.load(state_file, weights_only=False)
+        if ema is not None:
+            ema.load_state_dict(state["ema"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         g.set_state(state["generator"])
@@ -102,16 +109,19 @@ def train(cfg: TrainConfig, data: str | Path, out: str | Path, progress: bool = 
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
         opt.step()
         sched.step()
+        if ema is not None:
+            ema.step(net.parameters())
         value = float(loss.detach())
         loss_ema = value if loss_ema is None else 0.98 * loss_ema + 0.02 * value
         done = step + 1
         if done % cfg.val_every == 0 or done == cfg.steps:
-            row = {"step": done, "train_loss": loss_ema,
-                   "val_loss": validate(cfg, net, split, abar)}
+            with _averaged(net, ema):
+                val = validate(cfg, net, split, abar)
+            row = {"step": done, "train_loss": loss_ema, "val_loss": val}
             history.append(row)
             bar.set_postfix(loss=f"{loss_ema:.4f}", val=f"{row['val_loss']}")
         if done % cfg.save_every == 0 or done == cfg.steps:
-            _save(out, cfg, norm, net, done, tasks, opt, sched, g, history)
+            _save(out, cfg, norm, net, ema, done, tasks, opt, sched, g, history)
     net.eval()
     summary = {"step": cfg.steps, "history": history, "tasks": tasks, "out": str(out),
                "train_windows": len(obs), "parameters": sum(p.numel() for p in net.parameters())}
@@ -134,10 +144,30 @@ def validate(cfg: TrainConfig, net: torch.nn.Module, split: dict, abar: torch.Te
     return float(np.mean(losses))
 
 
-def _save(out: Path, cfg: TrainConfig, norm: Normalizer, net: torch.nn.Module, step: int,
-          tasks: list[str], opt: Any, sched: Any, g: torch.Generator, history: list) -> None:
-    checkpoint.save(out, cfg, norm, net, step, tasks)
-    torch.save({"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+class _averaged:
+    """Within the block `net` holds the EMA weights; the trained weights come back after it."""
+
+    def __init__(self, net: torch.nn.Module, ema: EMAModel | None) -> None:
+        self.net, self.ema = net, ema
+
+    def __enter__(self) -> None:
+        if self.ema is not None:
+            self.ema.store(self.net.parameters())
+            self.ema.copy_to(self.net.parameters())
+
+    def __exit__(self, *exc: object) -> None:
+        if self.ema is not None:
+            self.ema.restore(self.net.parameters())
+
+
+def _save(out: Path, cfg: TrainConfig, norm: Normalizer, net: torch.nn.Module,
+          ema: EMAModel | None, step: int, tasks: list[str], opt: Any, sched: Any,
+          g: torch.Generator, history: list) -> None:
+    raw = {k: v.detach().clone() for k, v in net.state_dict().items()}
+    with _averaged(net, ema):
+        checkpoint.save(out, cfg, norm, net, step, tasks)
+    torch.save({"network": raw, "ema": ema.state_dict() if ema is not None else None,
+                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                 "generator": g.get_state(), "step": step, "history": history},
                out / "train_state.pt.tmp")
     (out / "train_state.pt.tmp").replace(out / "train_state.pt")
