@@ -21,7 +21,8 @@ for task in $MW_TASKS; do
   $VLS collect --suite metaworld --tasks "$task" --episodes "$episodes" --seed 0 --noise 0.1 \
     --out "$WORK/demos-metaworld-$task" --json
   $VLS train --data "$WORK/demos-metaworld-$task" --policy diffusion --preset small \
-    --steps "$steps" --seed 0 --out "$WORK/metaworld-$task-diffusion" --json > /dev/null
+    --steps "$steps" --seed 0 --ema-power 0 --out "$WORK/metaworld-$task-diffusion" \
+    --json > /dev/null  # trained before weight averaging existed; with EMA: push 11/20, reach 15/20
   bundle "$WORK/metaworld-$task-diffusion" "metaworld-$task-diffusion"
 done
 

@@ -54,6 +54,8 @@ def _train(args: argparse.Namespace) -> int:
         overrides = {"policy": args.policy, "seed": args.seed}
         if args.steps:
             overrides["steps"] = args.steps
+        if args.ema_power is not None:
+            overrides["ema_power"] = args.ema_power
         cfg = preset(args.preset, **overrides)
         summary = train(cfg, args.data, args.out, progress=not args.json and sys.stderr.isatty())
     except (TrainConfigError, ValueError, FileNotFoundError, OSError) as e:
@@ -233,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True, help="checkpoint folder (resumed if it holds one)")
     tr.add_argument("--steps", type=_positive, default=None)
     tr.add_argument("--seed", type=_non_negative, default=0)
+    tr.add_argument("--ema-power", type=float, default=None,
+                    help="EMA warm-up power of the saved weights (default 0.75; 0 = no EMA)")
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=_train)
 
@@ -248,6 +252,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="first episode's seed (default 1000: apart from the demos' 0, 1, ...)")
     ro.add_argument("--json", action="store_true")
     ro.set_defaults(func=_rollout)
+
+    from vls.evaluation.cli import add_parsers
+
+    add_parsers(sub, _positive, _non_negative)
     return parser
 
 

@@ -68,6 +68,11 @@ TASKS: dict[str, MetaWorldTask] = {t.name: t for t in (
 )}
 
 
+OBJECT_LABELS = {"drawer-open": "drawer handle", "door-open": "door handle",
+                 "button-press": "button", "window-open": "window handle", "pick-place": "puck",
+                 "push": "puck", "reach": "puck"}
+
+
 class EnvError(ValueError):
     """An unknown task, perturbation or option."""
 
@@ -194,6 +199,15 @@ class MetaWorldEnv(gym.Env):
     @property
     def hand_pos(self) -> np.ndarray:
         return self.env.tcp_center.copy()
+
+    def scene_points(self) -> list[tuple[str, np.ndarray]]:
+        """Task-relevant points from the simulator state, `(label, xyz metres)`: the task's
+        object (a handle, the button or the puck, as the observation carries it) and, for tasks
+        with one, the goal."""
+        pts = [(OBJECT_LABELS[self.task.name], self.env._get_pos_objects()[:3].copy())]
+        if self.task.has_goal:
+            pts.append(("goal", np.asarray(self.env._target_pos, dtype=np.float64).copy()))
+        return pts
 
     @property
     def model(self) -> Any:

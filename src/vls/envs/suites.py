@@ -15,17 +15,25 @@ class Suite:
     tasks: dict[str, Any]  # name -> task (with .group and .instructions)
     ood_kinds: tuple[str, ...]
     make_env: Callable[[str, str], Any]  # (task, ood) -> env
+    # The arm: each action moves the mocap target by step_m * a[:3] (clipped to `workspace`,
+    # metres), and the hand follows with `eef_gain` of that on average (least-squares fit on
+    # 12 expert episodes of 60 steps, vls.rewards.decoding.fit_gain, 2026-12-14).
+    step_m: float = 0.01
+    eef_gain: float = 1.0
+    workspace: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 
 
 def get_suite(name: str) -> Suite:
     if name == "tabletop":
-        from vls.envs.tabletop.env import TabletopEnv
+        from vls.envs.tabletop.env import MOCAP_HIGH, MOCAP_LOW, TabletopEnv
         from vls.envs.tabletop.layouts import OOD_KINDS
         from vls.envs.tabletop.tasks import TASKS
 
-        return Suite(name, TASKS, OOD_KINDS, TabletopEnv)
+        return Suite(name, TASKS, OOD_KINDS, TabletopEnv, eef_gain=0.83,
+                     workspace=(tuple(MOCAP_LOW.tolist()), tuple(MOCAP_HIGH.tolist())))
     if name == "metaworld":
         from vls.envs.metaworld import OOD_KINDS, TASKS, MetaWorldEnv
 
-        return Suite(name, TASKS, OOD_KINDS, MetaWorldEnv)
+        return Suite(name, TASKS, OOD_KINDS, MetaWorldEnv, eef_gain=0.72,
+                     workspace=((-0.5, 0.4, 0.05), (0.5, 1.0, 0.5)))  # Sawyer mocap_low/high
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")

@@ -149,9 +149,16 @@ def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[flo
 
 def _plan(text: str, scene: _Scene) -> list[_Stage]:
     t = " ".join(text.lower().replace(",", " ").split())
-    t = re.sub(r"^(?:push|slide|shove)\s+(?:the\s+)?drawer\s+(?:shut|closed|in)$",
-               "close the drawer", t)
-    t = re.sub(r"^(?:pull|slide)\s+(?:the\s+)?drawer\s+(?:open|out)$", "open the drawer", t)
+    t = re.sub(r"\b(left|right|up|down)wards\b", r"\1", t)
+    t = re.sub(r"\b(?:sliding\s+)?pane\b", "window", t)
+    if re.search(r"\bdrawer\b", t) and not re.search(r"\b(?:put|place|drop|stack)\b", t):
+        if re.search(r"\b(?:close|closed|shut|in|back)\b", t):
+            t = "close the drawer"
+        elif re.search(r"\b(?:open|out|pull|yank)\b", t):
+            t = "open the drawer"
+    if re.search(r"\bbutton\b", t) and re.search(r"\b(?:press|push|hit|click|tap)\b", t) \
+            and not t.startswith(("press", "push", "hit", "click", "tap")):
+        t = "press the button"
     kp = "kp[{}]"
 
     m = (re.match(r"(?:pick up|pick|grab|take|grasp)\s+(?P<obj>.+?)\s+(?:and\s+)?(?:then\s+)?"
@@ -178,8 +185,20 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         return [_Stage("get behind", f"reach(traj, {behind}, scale=0.04)"),
                 _Stage("push", f"reach(traj, {kp.format(o.id)} + 0.10 * {_vec(d)}, scale=0.04)")]
 
-    m = re.match(r"(?:lift|raise|pick up|pick|grab|take|hold up)\s+(?P<obj>.+?)(?:\s+up)?"
-                 r"(?:\s+(?:off|from) the table)?$", t)
+    m = re.match(r"(?:flip|toggle|turn|switch|raise|lower|lift|push|pull|move|press)\s+"
+                 r"(?:on\s+|off\s+|up\s+|down\s+)?(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)\b",
+                 t)
+    if m:
+        part = scene.find(m["part"], "switch", "lever")
+        if part is None:
+            raise CompileError(f"no {m['part']} in the scene; keypoints: {scene.labels()}")
+        down = bool(re.search(r"\b(?:down|lower|off)\b", t))
+        d = DIRECTIONS["down" if down else "up"]
+        return [_Stage(f"reach {m['part']}", f"reach(traj, {kp.format(part.id)}, scale=0.04)"),
+                _Stage("move down" if down else "move up", f"move_along(traj, {_vec(d)}, 0.08)")]
+
+    m = re.match(r"(?:lift|raise|hoist|pick up|pick|grab|take|hold up)\s+(?P<obj>.+?)(?:\s+up)?"
+                 r"(?:\s+(?:off|from) the table|\s+into the air)?$", t)
     if m:
         o = scene.resolve(m["obj"])
         return [_Stage("grasp", f"approach_from_above(traj, {kp.format(o.id)}, height=0.05)",
@@ -199,8 +218,8 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
                 _Stage("open" if sign > 0 else "close",
                        f"move_along(traj, {_vec(tuple(sign * v for v in pull))}, 0.15)")]
 
-    m = re.match(r"(?:slide|move|push|pull|open|close)\s+(?:the\s+)?(?P<part>window|sliding door|"
-                 r"door)\s+(?:to the\s+)?(?P<dir>left|right)", t)
+    m = re.match(r"(?:slide|move|push|pull|open|close|shift)\s+(?:the\s+)?"
+                 r"(?P<part>window|sliding door|door)\s+(?:to the\s+)?(?P<dir>left|right)", t)
     if m:
         part = "window" if m["part"] == "window" else "door"
         handle = scene.find(f"{part} handle", part, "window handle", "door handle")
@@ -220,21 +239,6 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         return [_Stage("reach button", f"reach(traj, {front}, scale=0.04)"),
                 _Stage("press", f"soft_and(move_along(traj, {_vec(d)}, 0.04, scale=0.02), "
                                 f"touch(traj, {kp.format(button.id)}))")]
-
-    m = (re.match(r"(?P<verb>flip|toggle|turn on|turn off|switch on|switch off|raise|lower)\s+"
-                  r"(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)", t)
-         or re.match(r"(?:turn|switch)\s+(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)\s+"
-                     r"(?P<verb>on|off)", t)
-         or re.match(r"(?:push|pull|move|flip|turn)\s+(?:the\s+)?(?:light\s+)?"
-                     r"(?P<part>switch|lever)\s+(?P<verb>up|down)", t))
-    if m:
-        part = scene.find(m["part"], "switch", "lever")
-        if part is None:
-            raise CompileError(f"no {m['part']} in the scene; keypoints: {scene.labels()}")
-        down = m["verb"] in ("turn off", "switch off", "lower", "off", "down")
-        d = DIRECTIONS["down" if down else "up"]
-        return [_Stage(f"reach {m['part']}", f"reach(traj, {kp.format(part.id)}, scale=0.04)"),
-                _Stage("move down" if down else "move up", f"move_along(traj, {_vec(d)}, 0.08)")]
 
     m = re.match(r"(?:reach for|reach|touch|go to|move to|move the (?:gripper|hand|arm) to|point at"
                  r"|approach|hover over)\s+(?P<obj>.+)", t)

@@ -154,6 +154,22 @@ class TabletopEnv(gym.Env):
             [part_fraction(self.model, d, p) for p in PARTS],
             *[self.handle(p) for p in PARTS]]).astype(np.float64)
 
+    def scene_points(self) -> list[tuple[str, np.ndarray]]:
+        """Task-relevant points from the simulator state, `(label, xyz metres)`: each cube's
+        centre, each part's handle (button: its cap; lever: its tip) and the drawer's and
+        window's bodies (a body -> handle direction is the way the part opens). Distractors
+        are listed by name. The state-based stand-in for grounding."""
+        d = self.data
+        pts = [(f"{c} cube", d.body(f"{c}_cube").xpos.copy()) for c in CUBES]
+        pts += [("drawer handle", self.handle("drawer")), ("drawer body",
+                                                           d.body("drawer_part").xpos.copy()),
+                ("window handle", self.handle("window")), ("button", self.handle("buttonbox")),
+                ("lever", self.handle("lever"))]
+        if self.layout is not None:
+            pts += [(n, d.body(n.replace(" ", "_")).xpos.copy()) for n in DISTRACTORS
+                    if n in self.layout.distractors]
+        return pts
+
     def cameras(self, names: tuple[str, ...] = CAMERAS, width: int = 224,
                 height: int = 224) -> Cameras:
         return Cameras(self.model, names, width, height)

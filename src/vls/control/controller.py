@@ -1,0 +1,218 @@
+"""The closed-loop VLS controller: per action chunk, steer the frozen policy with the current
+stage's reward, then adapt the strength and switch stages from the feedback.
+
+Per chunk t (the policy's receding horizon: `n_action_steps` of each chunk are executed):
+  1. events from the actions just executed: the gripper closing next to a keypoint (CLOSED, and
+     that keypoint is now "held"), releasing it (OPENED), the held keypoint leaving the hand
+     (DROPPED); each goes to the stage manager.
+  2. keypoints now (tracking), the stage's reward `R_s(chunk)` decoded from the hand's position.
+  3. `steer(policy, condition, R_s, steering, lambda_t)` -> B particles -> the chosen chunk, its
+     reward R_t (the final denoising step's, as in the paper).
+  4. feedback: lambda_{t+1} = lambda_max * sigmoid(1 - R_t / R_base) (adaptive.py); the trigger
+     (Schmitt, or the memoryless ablation) on R_t -> ADVANCE / REINFORCE / STALL -> manager.
+A reward program that raises at run time is logged; the controller switches to the fallback
+program (the offline compiler's) where it has one, else samples this chunk unsteered and tells the
+manager (REWARD_FAILED), and the episode goes on.
+
+Steered sampling uses the checkpoint's network with the sampler's noise set to `steer_eta`
+(DDIM eta / flow noise injection), since FK resampling needs a stochastic sampler; the frozen
+weights are untouched.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from vls.control.adaptive import AdaptiveStrength
+from vls.control.keypoints import KeypointSource
+from vls.control.stages import Decision, OfflineStageManager, StageContext, StageManager
+from vls.control.triggers import Event, SchmittTrigger, ThresholdTrigger
+from vls.rewards.decoding import ActionSpace
+from vls.rewards.program import RewardProgram
+from vls.steering import RewardError, SteeringConfig, steer
+from vls.training.checkpoint import Checkpoint, build_policy
+from vls.training.runner import PolicyRunner
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    lambda_max: float = 2.0  # the first chunk of a stage uses lambda_max / 2
+    adaptive: bool = True  # False: lambda fixed at lambda_max / 2 (vls-no-adaptive)
+    schmitt: bool = True  # False: memoryless thresholds (vls-no-schmitt)
+    retry_gain: float = 1.5  # a "retry" multiplies lambda_max by this ...
+    max_boost: float = 4.0  # ... up to this factor
+    patience: int = 6  # chunks low and not improving -> STALL
+    steer_eta: float = 0.5  # sampler noise for steered sampling (FK needs a stochastic sampler)
+    grasp_distance: float = 0.04  # m: a close counts as a grasp of a keypoint this near the hand
+    drop_distance: float = 0.08  # m: the held keypoint this far from the hand -> DROPPED
+    max_queries: int = 16  # stage-manager queries per episode before the offline rules take over
+    base_floor: float = 0.05  # floor of R_base in the adaptive schedule
+
+    def __post_init__(self) -> None:
+        for k in ("lambda_max", "retry_gain", "max_boost", "grasp_distance", "drop_distance",
+                  "base_floor"):
+            v = getattr(self, k)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
+        if not 0.0 <= self.steer_eta <= 1.0:
+            raise ValueError("steer_eta must be in [0, 1]")
+        if self.patience < 1 or self.max_queries < 0:
+            raise ValueError("patience must be >= 1 and max_queries >= 0")
+
+
+class VLSController(PolicyRunner):
+    """A `PolicyRunner` whose chunks come from the guided sampler under a stage program."""
+
+    def __init__(self, ckpt: Checkpoint, steering: SteeringConfig, space: ActionSpace,
+                 config: ControllerConfig | None = None, manager: StageManager | None = None,
+                 seed: int = 0, prior: Any = None) -> None:
+        super().__init__(ckpt, seed)
+        self.steering, self.space = steering, space
+        self.config = config or ControllerConfig()
+        self.manager = manager or OfflineStageManager()
+        self.offline = OfflineStageManager()
+        # the sampler that is steered: the same frozen network (or an unlearned `prior`, the
+        # no-prior control), with sampling noise for FK
+        self.steer_policy = prior if prior is not None else build_policy(
+            ckpt.config.replace(eta=self.config.steer_eta), ckpt.network)
+        self.program: RewardProgram | None = None
+
+    # -- episode -------------------------------------------------------------------------------
+    def begin(self, program: RewardProgram, keypoints: KeypointSource,
+              fallback: RewardProgram | None = None, seed: int | None = None) -> None:
+        """Start an episode under `program` (call after env.reset and keypoints.table())."""
+        self.reset(seed)
+        self.program, self.fallback, self.source = program, fallback, keypoints
+        self.stage, self.chunk_index, self.queries = 0, 0, 0
+        self.state: np.ndarray | None = None
+        self.executed: list[np.ndarray] = []
+        self.grip_closed, self.held = False, None
+        self.strength = AdaptiveStrength(self.config.lambda_max, self.config.adaptive,
+                                         self.config.base_floor)
+        self.trigger = self._trigger()
+        self.trace: list[dict] = []
+        self.decisions: list[dict] = []
+        self.failures: list[str] = []
+
+    def _trigger(self) -> SchmittTrigger | ThresholdTrigger:
+        st = self.program.stages[self.stage]
+        kind = SchmittTrigger if self.config.schmitt else ThresholdTrigger
+        return kind(st.advance, st.reinforce, self.config.patience)
+
+    def act(self, state: np.ndarray) -> np.ndarray:
+        if self.program is None:
+            raise RuntimeError("call begin(program, keypoints) before act()")
+        self.state = np.asarray(state, dtype=np.float32)
+        action = super().act(state)
+        self.executed.append(np.asarray(action))
+        return action
+
+    # -- one chunk -----------------------------------------------------------------------------
+    def sample_chunk(self, condition: Tensor) -> Tensor:
+        t0 = time.perf_counter()
+        kp = self.source.positions()
+        hand = torch.tensor(self.state[:3], dtype=torch.float32)  # both suites: hand xyz first
+        events = self._execution_events(kp, hand)
+        self.executed = []
+        for ev in events:
+            self._apply(ev, float("nan"))
+        row: dict[str, Any] = {"chunk": self.chunk_index, "stage": self.stage,
+                               "stage_name": self.program.stages[self.stage].name,
+                               "events": [e.value for e in events]}
+        # the preset's guidance_scale multiplies lambda_t: 1 for vls, 0 for no-grad / base
+        lam = self.strength.current * self.steering.guidance_scale
+        try:
+            result = steer(self.steer_policy, condition,
+                           self.program.stage_reward(self.stage, self.space, hand, kp),
+                           self.steering, self.generator, guidance_scale=lam)
+        except RewardError as e:
+            chunk, reward = self._reward_failed(str(e), condition, hand, kp, lam)
+            row.update(particle=None, reward_failed=str(e))
+        else:
+            chunk, reward = result.chunk, float(result.rewards[result.index])
+            row.update(particle=result.index, reward_mean=float(result.rewards.mean()),
+                       denoiser_calls=result.denoiser_calls)
+        row.update(reward=reward, **{"lambda": lam})
+        if math.isfinite(reward):
+            self.strength.update(reward)
+            ev = self.trigger.update(reward)
+            if ev is not None:
+                row["events"].append(ev.value)
+                self._apply(ev, reward)
+        row.update(next_stage=self.stage, next_lambda=self.strength.current,
+                   ms=1000.0 * (time.perf_counter() - t0))
+        self.trace.append(row)
+        self.chunk_index += 1
+        return chunk
+
+    def _reward_failed(self, message: str, condition: Tensor, hand: Tensor, kp: Tensor,
+                       lam: float) -> tuple[Tensor, float]:
+        self.failures.append(f"chunk {self.chunk_index}, stage {self.stage}: {message}")
+        if self.fallback is not None and self.program is not self.fallback:
+            self.program = self.fallback
+            self.stage = min(self.stage, len(self.program.stages) - 1)
+            self.trigger = self._trigger()
+            try:
+                result = steer(self.steer_policy, condition,
+                               self.program.stage_reward(self.stage, self.space, hand, kp),
+                               self.steering, self.generator, guidance_scale=lam)
+                return result.chunk, float(result.rewards[result.index])
+            except RewardError as e:
+                self.failures.append(f"fallback program failed too: {e}")
+        self._apply(Event.REWARD_FAILED, float("nan"))
+        return self.policy.sample(condition, 1, self.generator)[0], float("nan")
+
+    def _execution_events(self, kp: Tensor, hand: Tensor) -> list[Event]:
+        events = []
+        dist = torch.linalg.vector_norm(kp - hand, dim=-1)  # [K] metres
+        for a in self.executed:
+            closed = bool(a[-1] > 0)  # last action dim: gripper, +1 close (both suites)
+            if closed and not self.grip_closed:
+                near = int(dist.argmin()) if len(dist) else None
+                if near is not None and float(dist[near]) <= self.config.grasp_distance:
+                    self.held = near
+                    events.append(Event.CLOSED)
+            elif not closed and self.grip_closed and self.held is not None:
+                self.held = None  # a release of what was grasped
+                events.append(Event.OPENED)
+            self.grip_closed = closed
+        if self.held is not None and float(dist[self.held]) > self.config.drop_distance:
+            self.held = None
+            events.append(Event.DROPPED)
+        return events
+
+    def _apply(self, event: Event, reward: float) -> None:
+        ctx = StageContext(self.program, self.stage, self.chunk_index, reward, self.decisions)
+        manager = self.manager
+        if manager.name != "offline":
+            if self.queries >= self.config.max_queries:
+                manager = self.offline
+            else:
+                self.queries += 1
+        decision: Decision = manager.decide(event, ctx)
+        self.decisions.append({"chunk": self.chunk_index, "stage": self.stage,
+                             "event": event.value, "decision": asdict(decision),
+                             "manager": manager.name})
+        if decision.action == "retry":
+            self.strength.strengthen(self.config.retry_gain, self.config.max_boost)
+        elif decision.action in ("advance", "goto"):
+            nxt = self.stage + 1 if decision.action == "advance" else decision.stage
+            if nxt is None or not 0 <= nxt < len(self.program.stages):
+                return  # a manager's out-of-range answer is ignored (logged above)
+            self.stage = nxt
+            self.strength.new_stage()
+            self.trigger = self._trigger()
+
+    def summary(self) -> dict[str, Any]:
+        return {"stages_reached": max([r["next_stage"] for r in self.trace], default=0),
+                "final_stage": self.stage, "chunks": len(self.trace),
+                "reward_failures": len(self.failures), "manager_queries": self.queries,
+                "chunk_ms_median": float(np.median([r["ms"] for r in self.trace]))
+                if self.trace else None}

@@ -1,0 +1,158 @@
+"""One evaluation episode: (suite, task, ood, seed, method) -> a JSON-able record.
+
+The record (one line of `episodes.jsonl`):
+  {"method", "suite", "task", "group", "ood", "seed", "instruction", "success", "steps",
+   "completed": [tasks the episode completed], "chunk_ms": [per-chunk inference ms],
+   "reward_synthesis_calls", "stages": number of program stages, "stage_reached",
+   "reward_failures", "program_error" (null or why the instruction did not compile),
+   "trace": per-chunk controller rows (steered methods; only with trace=True)}
+Keypoints come from the simulator state (`StateKeypoints`); reward programs from the offline
+compiler. An instruction that does not compile is recorded (`program_error`) and the episode is
+run unsteered, so results are never silently lost.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from vls.control import StateKeypoints, VLSController
+from vls.envs.suites import get_suite
+from vls.evaluation.methods import get_method, unlearned_prior
+from vls.rewards.compiler import CompileError, compile_instruction
+from vls.rewards.decoding import DeltaEEF, Normalizer
+from vls.rewards.program import RewardProgram, compile_program
+from vls.rewards.sandbox import RewardProgramError
+from vls.training import checkpoint
+from vls.training.runner import PolicyRunner, completion_checker
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    suite: str
+    task: str
+    ood: str
+    seed: int
+    method: str
+    policy: str  # checkpoint name or path
+    instruction: str | None = None  # overrides the layout's instruction
+    max_steps: int | None = None  # shorter episodes than the suite's limit (smoke tests)
+
+    def key(self) -> tuple:
+        return (self.method, self.task, self.ood, self.seed, self.instruction or "",
+                self.policy, self.max_steps or 0)
+
+
+def action_space(suite_name: str, ckpt: checkpoint.Checkpoint) -> DeltaEEF:
+    """How the policy's normalised chunks move the hand in this suite (for reward decoding)."""
+    suite = get_suite(suite_name)
+    norm = ckpt.normalizer
+    return DeltaEEF(step_m=suite.step_m, gain=suite.eef_gain, bounds=suite.workspace,
+                    action_dim=ckpt.config.action_dim, gripper_index=ckpt.config.action_dim - 1,
+                    normalizer=Normalizer.from_min_max(norm.act_low, norm.act_high))
+
+
+def target_program(program: RewardProgram, horizon: int) -> RewardProgram:
+    """ITPS's single objective: the path ends at the first keypoint the program refers to."""
+    import re
+
+    ids = [int(i) for s in program.stages for i in re.findall(r"kp\[(\d+)\]", s.source)]
+    target = ids[0] if ids else 0
+    data = program.to_dict()
+    data["stages"] = [{"name": "reach target", "advance": 1.0, "reinforce": 0.0,
+                       "gripper": None, "source": "def reward(traj, kp):\n"
+                       f"    return reach(traj, kp[{target}], scale=0.05)\n"}]
+    return compile_program(data, horizon)
+
+
+_CACHE: dict[str, checkpoint.Checkpoint] = {}
+
+
+def _load(policy: str) -> checkpoint.Checkpoint:
+    if policy not in _CACHE:
+        _CACHE[policy] = checkpoint.load(policy)
+    return _CACHE[policy]
+
+
+def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = None,
+                camera: str | None = None) -> dict[str, Any]:
+    """Run one episode. `frames`, if given, receives `(rgb image, overlay text)` per step."""
+    suite = get_suite(spec.suite)
+    if spec.task not in suite.tasks:
+        raise ValueError(f"unknown {spec.suite} task {spec.task!r}")
+    method = get_method(spec.method)
+    ckpt = _load(spec.policy)
+    env = suite.make_env(spec.task, spec.ood)
+    obs, info = env.reset(seed=spec.seed)
+    instruction = spec.instruction or info["instruction"]
+    torch.manual_seed(spec.seed)
+    record: dict[str, Any] = {
+        "method": spec.method, "suite": spec.suite, "task": spec.task,
+        "group": suite.tasks[spec.task].group, "ood": spec.ood, "seed": spec.seed,
+        "instruction": instruction, "requested": spec.instruction, "policy": spec.policy,
+        "max_steps": spec.max_steps, "reward_synthesis_calls": 0,
+        "program_error": None, "stages": 0}
+    runner: PolicyRunner
+    program = None
+    if method.steered:
+        source = StateKeypoints(env)
+        try:
+            record["reward_synthesis_calls"] += 1
+            program = compile_instruction(instruction, source.table(), ckpt.config.horizon)
+            if method.program == "target":
+                program = target_program(program, ckpt.config.horizon)
+        except (CompileError, RewardProgramError) as e:
+            record["program_error"] = str(e)
+    if program is not None:
+        prior = unlearned_prior(ckpt, method.controller.steer_eta) if method.prior else None
+        runner = VLSController(ckpt, method.steering, action_space(spec.suite, ckpt),
+                               method.controller, seed=spec.seed, prior=prior)
+        runner.begin(program, source, seed=spec.seed)
+        record["stages"] = len(program.stages)
+    else:
+        runner = PolicyRunner(ckpt, spec.seed)
+        runner.reset(spec.seed)
+    cams = env.cameras((camera,)) if frames is not None and camera else None
+    check = completion_checker(env)
+    chunk_ms, success, steps, completed = [], False, 0, set()
+    try:
+        for _ in range(spec.max_steps or env.max_steps):
+            steps += 1
+            fresh = not runner.queue
+            t0 = time.perf_counter()
+            action = runner.act(obs)
+            if fresh:
+                chunk_ms.append(1000.0 * (time.perf_counter() - t0))
+            obs, _, success, truncated, _ = env.step(action)
+            completed = check(success)
+            if cams is not None:
+                view = cams.render(env.data, depth=False, segmentation=False)[camera]
+                frames.append((view.rgb, _overlay(runner, success)))
+            if success or truncated or steps == spec.max_steps:
+                break
+    finally:
+        if cams is not None:
+            cams.close()
+        env.close()
+    record.update(success=bool(success), steps=steps, completed=sorted(completed),
+                  chunk_ms=[round(v, 2) for v in chunk_ms])
+    if isinstance(runner, VLSController):
+        s = runner.summary()
+        record.update(stage_reached=s["stages_reached"], reward_failures=s["reward_failures"])
+        if trace:
+            record["trace"] = runner.trace
+    return record
+
+
+def _overlay(runner: PolicyRunner, success: bool) -> str:
+    if isinstance(runner, VLSController) and runner.trace:
+        row = runner.trace[-1]
+        name = runner.program.stages[runner.stage].name
+        text = f"stage {runner.stage + 1}/{len(runner.program.stages)} {name}  " \
+               f"R={row['reward']:.2f}  lambda={row['lambda']:.2f}"
+    else:
+        text = "unsteered"
+    return text + ("  SUCCESS" if success else "")

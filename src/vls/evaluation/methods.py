@@ -1,0 +1,102 @@
+"""The methods an evaluation compares, all on the same frozen policy and seeds.
+
+  base             the frozen policy, unsteered (its own sampler)
+  no-prior         the `vls` controller and rewards on an unlearned prior: the exact denoiser of
+                   N(0, I) over normalised chunks, through the same sampler. A steering gain
+                   counts only where `vls` beats both `base` and this (DESIGN.md).
+  itps             ITPS-style: guidance of the path's end towards the instruction's target
+                   keypoint, the stochastic-sampling inner MCMC, one stage, no FK, no repulsion,
+                   fixed strength
+  vls              the paper's method: stage programs, gradient guidance, RBF repulsion, inner
+                   MCMC, FK resampling, adaptive strength, Schmitt-trigger stage switching
+  vls-no-grad / vls-no-fk / vls-no-rbf   one steering term removed
+  vls-no-adaptive  lambda fixed at lambda_max / 2 (the adaptive schedule's first-chunk value)
+  vls-no-schmitt   memoryless thresholds instead of the hysteresis trigger
+  vls-pN           `vls` with N particles (the particle-count sweep)
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import torch
+
+from vls.control import ControllerConfig
+from vls.policies.analytic import GaussianMixture, MixtureEpsilonNetwork, MixtureVelocityNetwork
+from vls.policies.diffusion import make_scheduler
+from vls.steering import SteeringConfig, preset
+from vls.training.checkpoint import Checkpoint, build_policy
+
+BASE_METHODS = ("base", "no-prior", "itps", "vls", "vls-no-grad", "vls-no-fk", "vls-no-rbf",
+                "vls-no-adaptive", "vls-no-schmitt")
+ABLATIONS = ("vls-no-grad", "vls-no-fk", "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt")
+
+
+class MethodError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    steered: bool = True
+    steering: SteeringConfig = field(default_factory=lambda: preset("vls"))
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    program: str = "stages"  # "stages" (the compiled program) | "target" (ITPS: one reach stage)
+    prior: bool = False  # steer N(0, I) instead of the policy (no-prior)
+
+
+def get_method(name: str) -> Method:
+    m = re.fullmatch(r"vls-p(\d+)", name)
+    if m:
+        n = int(m.group(1))
+        if not 1 <= n <= 256:
+            raise MethodError(f"{name}: particle count must be in 1..256")
+        # one particle cannot be repelled or resampled: the sweep's p1 is guidance + MCMC alone
+        return Method(name, steering=preset("vls", particles=n, fk=n > 1,
+                                            repulsion_scale=0.5 if n > 1 else 0.0))
+    table = {
+        "base": Method("base", steered=False),
+        "no-prior": Method("no-prior", prior=True),
+        "itps": Method("itps", steering=preset("vls", fk=False, repulsion_scale=0.0),
+                       controller=ControllerConfig(adaptive=False), program="target"),
+        "vls": Method("vls"),
+        "vls-no-grad": Method("vls-no-grad", steering=preset("no-grad")),
+        "vls-no-fk": Method("vls-no-fk", steering=preset("no-fk")),
+        "vls-no-rbf": Method("vls-no-rbf", steering=preset("no-rbf")),
+        "vls-no-adaptive": Method("vls-no-adaptive", controller=ControllerConfig(adaptive=False)),
+        "vls-no-schmitt": Method("vls-no-schmitt", controller=ControllerConfig(schmitt=False)),
+    }
+    if name not in table:
+        raise MethodError(f"unknown method {name!r}; known: {', '.join(BASE_METHODS)}, "
+                          "vls-pN (N particles)")
+    return table[name]
+
+
+def parse_methods(text: str, particles: str | None = None) -> list[str]:
+    """`"base,vls"` plus a particle sweep `"1,2,5"` -> ["base", "vls", "vls-p1", ...]."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if particles:
+        try:
+            counts = [int(p) for p in particles.split(",") if p.strip()]
+        except ValueError:
+            raise MethodError(f"--particles must be integers, got {particles!r}") from None
+        names += [f"vls-p{n}" for n in counts]
+    if not names:
+        raise MethodError("no methods given")
+    for n in names:
+        get_method(n)
+    return list(dict.fromkeys(names))
+
+
+def unlearned_prior(ckpt: Checkpoint, eta: float):
+    """The checkpoint's sampler around the exact denoiser of N(0, I) over `[T, A]` chunks."""
+    cfg = ckpt.config
+    gm = GaussianMixture(torch.zeros(1, cfg.horizon, cfg.action_dim), [1.0], [1.0])
+    if cfg.policy == "flow":
+        net = MixtureVelocityNetwork(gm)
+    else:
+        net = MixtureEpsilonNetwork(gm, make_scheduler("ddpm", cfg.num_train_timesteps)
+                                    .alphas_cumprod)
+    return build_policy(cfg.replace(eta=eta), net)

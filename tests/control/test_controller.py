@@ -1,0 +1,148 @@
+"""The closed-loop controller on the tabletop with a bundled play policy."""
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("mujoco")
+
+from vls.control import ControllerConfig, Event, StateKeypoints, VLSController
+from vls.envs.tabletop.env import TabletopEnv
+from vls.evaluation.episode import action_space
+from vls.rewards.compiler import compile_instruction
+from vls.rewards.program import compile_program
+from vls.steering import preset
+from vls.training import checkpoint
+from vls.training.runner import PolicyRunner
+
+POLICY = "tabletop-play-diffusion"
+
+
+@pytest.fixture(scope="module")
+def ckpt():
+    return checkpoint.load(POLICY)
+
+
+def _episode(runner, env, steps):
+    obs, _ = env.reset(seed=4)
+    acts = []
+    for _ in range(steps):
+        a = runner.act(obs)
+        acts.append(a)
+        obs, *_ = env.step(a)
+    return np.stack(acts)
+
+
+def _controller(ckpt, env, steering, config=None, program=None, fallback=None, seed=3):
+    env.reset(seed=4)
+    source = StateKeypoints(env)
+    table = source.table()
+    program = program or compile_instruction("open the drawer", table)
+    c = VLSController(ckpt, steering, action_space("tabletop", ckpt), config, seed=seed)
+    c.begin(program, source, fallback=fallback, seed=seed)
+    return c
+
+
+def test_guidance_off_one_particle_is_the_frozen_policy(ckpt):
+    env = TabletopEnv("open-drawer")
+    runner = PolicyRunner(ckpt, 3)
+    runner.reset(3)
+    base = _episode(runner, env, 24)
+    c = _controller(ckpt, env, preset("base"), ControllerConfig(steer_eta=0.0))
+    steered = _episode(c, env, 24)
+    assert np.array_equal(base, steered)
+    assert len(c.trace) == 3 and all(r["particle"] == 0 for r in c.trace)
+
+
+def test_steering_raises_the_stage_reward(ckpt):
+    env = TabletopEnv("open-drawer", ood="position")
+    off = _controller(ckpt, env, preset("vls", particles=4, guidance_scale=0.0, fk=False,
+                                        repulsion_scale=0.0))
+    _episode(off, env, 32)
+    on = _controller(ckpt, env, preset("vls", particles=4), ControllerConfig(lambda_max=4.0))
+    _episode(on, env, 32)
+    r_off = np.mean([r["reward"] for r in off.trace])
+    r_on = np.mean([r["reward"] for r in on.trace])
+    assert r_on > r_off + 0.02, (r_on, r_off)
+
+
+def test_a_reward_that_fails_at_run_time_falls_back_and_the_episode_goes_on(ckpt):
+    env = TabletopEnv("open-drawer")
+    env.reset(seed=4)
+    table = StateKeypoints(env).table()
+    good = compile_instruction("open the drawer", table)
+    data = good.to_dict()
+    data["stages"][0]["source"] = "def reward(traj, kp):\n    return reach(traj, kp[40])\n"
+    bad = compile_program(data, run_checks=False)  # passes the static check, fails when run
+    c = _controller(ckpt, env, preset("vls", particles=2), program=bad)
+    _episode(c, env, 24)  # no fallback: unsteered chunks, stage skipped, goes on
+    assert c.failures and "index" in c.failures[0].lower()
+    assert c.trace[0]["reward_failed"] and c.stage == 1
+    assert any(d["event"] == Event.REWARD_FAILED for d in c.decisions)
+    c = _controller(ckpt, env, preset("vls", particles=2), program=bad, fallback=good)
+    _episode(c, env, 24)  # with the compiler's program as fallback: steered on with it
+    assert len(c.failures) == 1 and c.program is good
+    assert np.isfinite([r["reward"] for r in c.trace[1:]]).all()
+
+
+class _Points:
+    """A keypoint source whose one point the test moves by hand."""
+
+    def __init__(self):
+        self.xyz = torch.tensor([[0.0, 0.6, 0.02]])
+
+    def table(self):
+        from vls.rewards.program import Keypoint
+
+        return [Keypoint(0, "red cube", (0.0, 0.6, 0.02))]
+
+    def positions(self):
+        return self.xyz.clone()
+
+
+def test_gripper_events_grasp_and_drop(ckpt):
+    env = TabletopEnv("lift-red")
+    env.reset(seed=4)
+    pts = _Points()
+    program = compile_instruction("lift the red cube", pts.table())
+    c = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt))
+    c.begin(program, pts)
+    hand = torch.tensor([0.0, 0.6, 0.03])
+    c.executed = [np.array([0, 0, 0, -1.0]), np.array([0, 0, 0, 1.0])]
+    assert c._execution_events(pts.positions(), hand) == [Event.CLOSED] and c.held == 0
+    c._apply(Event.CLOSED, 0.5)
+    assert c.stage == 1  # grasped: on to lifting
+    c.executed = [np.array([0, 0, 0, 1.0])]
+    pts.xyz = torch.tensor([[0.0, 0.6, 0.02]])
+    away = torch.tensor([0.0, 0.6, 0.2])  # the hand went up, the cube stayed
+    assert c._execution_events(pts.positions(), away) == [Event.DROPPED]
+    c._apply(Event.DROPPED, 0.5)
+    assert c.stage == 0  # back to the grasp
+    c.executed = [np.array([0, 0, 0, -1.0]), np.array([0, 0, 0, 1.0])]
+    assert c._execution_events(pts.positions(), away) == []  # closing far from anything
+
+
+def test_manager_queries_are_bounded(ckpt):
+    class Counting:
+        name = "counting"
+
+        def __init__(self):
+            self.calls = 0
+
+        def decide(self, event, context):
+            from vls.control import Decision
+
+            self.calls += 1
+            return Decision("retry")
+
+    env = TabletopEnv("open-drawer")
+    env.reset(seed=4)
+    source = StateKeypoints(env)
+    manager = Counting()
+    c = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt),
+                      ControllerConfig(max_queries=3), manager=manager)
+    c.begin(compile_instruction("open the drawer", source.table()), source)
+    for _ in range(6):
+        c._apply(Event.STALL, 0.1)
+    assert manager.calls == 3 and c.queries == 3
+    assert [d["manager"] for d in c.decisions] == ["counting"] * 3 + ["offline"] * 3

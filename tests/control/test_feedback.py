@@ -1,0 +1,95 @@
+"""Adaptive strength, triggers and the offline stage manager: analytic cases."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vls.control import (
+    AdaptiveStrength,
+    Event,
+    OfflineStageManager,
+    SchmittTrigger,
+    StageContext,
+    ThresholdTrigger,
+    adaptive_lambda,
+)
+from vls.rewards.program import Keypoint, RewardProgram, Stage
+
+
+def test_adaptive_lambda_golden_numbers():
+    assert adaptive_lambda(0.4, 0.4, 2.0) == pytest.approx(1.0)  # sigmoid(0) = 1/2
+    assert adaptive_lambda(0.0, 0.4, 2.0) == pytest.approx(2.0 / (1 + math.exp(-1)))
+    assert adaptive_lambda(0.8, 0.4, 2.0) == pytest.approx(2.0 / (1 + math.exp(1)))
+    # R_base floored: a near-zero first reward does not switch guidance off at R_t = 0.1
+    assert adaptive_lambda(0.1, 1e-6, 2.0, base_floor=0.05) == pytest.approx(
+        2.0 / (1 + math.exp(1)))
+    with pytest.raises(ValueError, match="finite"):
+        adaptive_lambda(float("nan"), 0.5, 1.0)
+
+
+def test_lambda_falls_as_the_reward_improves():
+    s = AdaptiveStrength(2.0)
+    assert s.current == 1.0  # first chunk of a stage
+    lams = [s.update(r) for r in (0.2, 0.3, 0.5, 0.7, 0.9)]
+    assert all(b < a for a, b in zip(lams, lams[1:], strict=False))
+    assert s.update(0.05) > lams[0]  # worse than the stage's first chunk: stronger
+    fixed = AdaptiveStrength(2.0, adaptive=False)
+    assert {fixed.update(r) for r in (0.1, 0.5, 0.9)} == {1.0}
+    s.new_stage()
+    s.strengthen(1.5, cap=4.0)
+    assert s.boost == 1.5 and s.update(0.3) == pytest.approx(1.5)
+
+
+def test_schmitt_trigger_does_not_chatter_on_noisy_rewards():
+    rng = np.random.default_rng(0)
+    for centre in (0.8, 0.6):  # noise around either threshold
+        trig = SchmittTrigger(high=0.8, low=0.6, patience=10**6)
+        rewards = np.clip(centre + 0.08 * rng.standard_normal(400), 0, 1)
+        events = [trig.update(float(r)) for r in rewards]
+        n = sum(e is not None for e in events)
+        flat = ThresholdTrigger(0.8, 0.6)
+        m = sum(flat.update(float(r)) is not None for r in rewards)
+        # hysteresis: crossings of the whole band only, far fewer than the memoryless trigger
+        band = 0
+        state = False
+        for r in rewards:
+            if not state and r > 0.8:
+                state, band = True, band + 1
+            elif state and r < 0.6:
+                state, band = False, band + 1
+        assert n == band and n < m / 4
+
+
+def test_schmitt_events_and_stall():
+    trig = SchmittTrigger(0.8, 0.6, patience=3)
+    assert [trig.update(r) for r in (0.5, 0.7, 0.85, 0.9, 0.7, 0.5)] == [
+        None, None, Event.ADVANCE, None, None, Event.REINFORCE]
+    trig = SchmittTrigger(0.8, 0.6, patience=3)
+    assert [trig.update(r) for r in (0.3, 0.2, 0.25, 0.3)] == [None, None, None, Event.STALL]
+    assert [trig.update(r) for r in (0.35, 0.2)] == [None, None]  # a new best resets patience
+
+
+def _program(grippers):
+    return RewardProgram("t", [Keypoint(0, "cube", (0.0, 0.6, 0.02))],
+                         [Stage(f"s{i}", "", gripper=g) for i, g in enumerate(grippers)])
+
+
+def test_offline_manager_rules():
+    m = OfflineStageManager()
+    prog = _program([None, "close", None, "open"])
+
+    def decide(event, stage):
+        return m.decide(event, StageContext(prog, stage, 0, 0.9))
+
+    assert decide(Event.ADVANCE, 0).action == "advance"
+    assert decide(Event.ADVANCE, 1).action == "hold"  # a grasp stage ends with the grasp
+    assert decide(Event.CLOSED, 1).action == "advance"
+    assert decide(Event.CLOSED, 0).action == "hold"
+    assert decide(Event.OPENED, 3).action == "hold"  # last stage
+    d = decide(Event.DROPPED, 2)
+    assert (d.action, d.stage) == ("goto", 1)
+    assert decide(Event.STALL, 2).action == "retry"
+    assert decide(Event.REINFORCE, 0).action == "retry"
+    assert decide(Event.REWARD_FAILED, 0).action == "advance"
+    assert decide(Event.ADVANCE, 3).action == "hold"
