@@ -1,5 +1,6 @@
 """Adaptive strength, triggers and the offline stage manager: analytic cases."""
 
+import itertools
 import math
 
 import numpy as np
@@ -32,7 +33,7 @@ def test_lambda_falls_as_the_reward_improves():
     s = AdaptiveStrength(2.0)
     assert s.current == 1.0  # first chunk of a stage
     lams = [s.update(r) for r in (0.2, 0.3, 0.5, 0.7, 0.9)]
-    assert all(b < a for a, b in zip(lams, lams[1:], strict=False))
+    assert all(b < a for a, b in itertools.pairwise(lams))
     assert s.update(0.05) > lams[0]  # worse than the stage's first chunk: stronger
     fixed = AdaptiveStrength(2.0, adaptive=False)
     assert {fixed.update(r) for r in (0.1, 0.5, 0.9)} == {1.0}
