@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/vls bench steering
+	$(BIN)/vls demo
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests

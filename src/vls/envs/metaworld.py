@@ -54,7 +54,7 @@ TASKS: dict[str, MetaWorldTask] = {t.name: t for t in (
                   ("press the button", "push the button", "hit the button"), (0.20, 0.30),
                   False),
     MetaWorldTask("window-open", "window-open-v3", "SawyerWindowOpenV3Policy", "articulated",
-                  ("slide the window open", "open the window", "slide the window left"),
+                  ("slide the window open", "open the window", "slide the window to the right"),
                   (0.20, 0.30), False),
     MetaWorldTask("pick-place", "pick-place-v3", "SawyerPickPlaceV3Policy", "movable",
                   ("pick up the puck and place it at the goal", "put the puck on the target",

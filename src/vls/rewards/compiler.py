@@ -21,11 +21,11 @@ from vls.rewards.sandbox import RewardProgramError
 
 UNDERSTOOD = (
     "reach / touch / go to X",
-    "push / slide X left | right | forward | backward",
+    "push / slide X left | right | forward | backward;  push / slide X to | onto Y",
     "lift / pick up / raise X",
-    "pick X and place it on | in Y;  put / place / stack X on | in Y",
+    "pick X and place it on | in | at Y;  put / place / stack / move X on | in | to Y",
     "open / close the drawer",
-    "slide the window | door left | right",
+    "slide the window | door left | right;  open the window | door",
     "press / push / hit the button",
     "flip / toggle / turn on | off the switch | lever;  move the switch | lever up | down",
 )
@@ -35,6 +35,7 @@ DIRECTIONS = {"left": (-1.0, 0.0, 0.0), "right": (1.0, 0.0, 0.0), "forward": (0.
               "toward": (0.0, -1.0, 0.0), "up": (0.0, 0.0, 1.0), "down": (0.0, 0.0, -1.0)}
 COLOURS = ("red", "blue", "pink", "green", "yellow", "orange", "purple", "black", "white", "grey")
 SYNONYMS = {"block": "cube", "box": "cube", "brick": "cube", "puck": "puck", "light": "switch",
+            "target": "goal",
             "toggle": "switch", "knob": "handle", "bin": "bowl", "container": "bowl",
             "sliding": "window", "slider": "window"}
 STOP = {"the", "a", "an", "it", "that", "this", "one", "of", "to", "please", "object"}
@@ -161,11 +162,16 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         t = "press the button"
     kp = "kp[{}]"
 
+    m = re.match(r"(?:move|bring|take) the (?:gripper|hand|arm|end effector) to\s+(?P<obj>.+)", t)
+    if m:
+        o = scene.resolve(m["obj"])
+        return [_Stage("reach", f"reach(traj, {kp.format(o.id)}, scale=0.05)")]
+
     m = (re.match(r"(?:pick up|pick|grab|take|grasp)\s+(?P<obj>.+?)\s+(?:and\s+)?(?:then\s+)?"
                   r"(?:put|place|drop|set|move|stack)\s+(?:it\s+)?(?:on top of|onto|on|into|inside"
-                  r"|in)\s+(?P<tgt>.+)", t)
+                  r"|in|at|to)\s+(?P<tgt>.+)", t)
          or re.match(r"(?:put|place|move|drop|set|stack)\s+(?P<obj>.+?)\s+(?:on top of|onto|on|"
-                     r"into|inside|in)\s+(?P<tgt>.+)", t))
+                     r"into|inside|in|at|to)\s+(?P<tgt>(?!the (?:left|right)\b).+)", t))
     if m:
         o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
         above = f"{kp.format(g.id)} + {_vec((0, 0, 0.10))}"
@@ -184,6 +190,18 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         behind = f"{kp.format(o.id)} - 0.06 * {_vec(d)}"
         return [_Stage("get behind", f"reach(traj, {behind}, scale=0.04)"),
                 _Stage("push", f"reach(traj, {kp.format(o.id)} + 0.10 * {_vec(d)}, scale=0.04)")]
+
+    m = re.match(r"(?:push|slide|shove|nudge)\s+(?P<obj>.+?)\s+(?:on)?to(?:wards?)?\s+"
+                 r"(?P<tgt>.+)", t)
+    if m and not re.search(r"\b(left|right|forward|backward|back|away)$", t):
+        o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
+        u = [b - a for a, b in zip(o.xyz, g.xyz, strict=True)]
+        u[2] = 0.0
+        n = sum(v * v for v in u) ** 0.5 or 1.0
+        u = tuple(v / n for v in u)
+        return [_Stage("get behind", f"reach(traj, {kp.format(o.id)} - 0.06 * {_vec(u)}, "
+                                     "scale=0.04)"),
+                _Stage("push", f"reach(traj, {kp.format(g.id)} - 0.03 * {_vec(u)}, scale=0.04)")]
 
     m = re.match(r"(?:flip|toggle|turn|switch|raise|lower|lift|push|pull|move|press)\s+"
                  r"(?:on\s+|off\s+|up\s+|down\s+)?(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)\b",
@@ -217,6 +235,19 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),
                 _Stage("open" if sign > 0 else "close",
                        f"move_along(traj, {_vec(tuple(sign * v for v in pull))}, 0.15)")]
+
+    m = re.match(r"(?:open|swing|pull|push)\s+(?:the\s+)?(?P<part>window|door)(?:\s+open)?$", t) \
+        or re.match(r"(?:slide|swing|pull)\s+(?:the\s+)?(?P<part>window|door)\s+open$", t)
+    if m:  # no direction given: a sliding window opens to the right, a hinged door swings
+        # towards -x (Meta-World's layout; a VLM would read it from the image)
+        part = m["part"]
+        handle = scene.find(f"{part} handle", part)
+        if handle is None:
+            raise CompileError(f"no {part} in the scene; keypoints: {scene.labels()}")
+        d = DIRECTIONS["right" if part == "window" else "left"]
+        start = f"{kp.format(handle.id)} - 0.05 * {_vec(d)}"
+        return [_Stage("reach handle", f"reach(traj, {start}, scale=0.04)"),
+                _Stage(f"open {part}", f"move_along(traj, {_vec(d)}, 0.10)")]
 
     m = re.match(r"(?:slide|move|push|pull|open|close|shift)\s+(?:the\s+)?"
                  r"(?P<part>window|sliding door|door)\s+(?:to the\s+)?(?P<dir>left|right)", t)

@@ -1,0 +1,70 @@
+"""Keypoints from simulator state, and every benchmark instruction compiling to the right plan."""
+
+import pytest
+import torch
+
+pytest.importorskip("mujoco")
+
+from vls.control import StateKeypoints
+from vls.envs.metaworld import TASKS as MW_TASKS
+from vls.envs.metaworld import MetaWorldEnv
+from vls.envs.tabletop.env import TabletopEnv
+from vls.envs.tabletop.tasks import TASKS
+from vls.rewards.compiler import compile_instruction
+
+
+def _final_stage(task):
+    if task.part is not None:
+        return {"drawer": "open" if task.goal > task.start else "close",
+                "window": "slide right" if task.goal > task.start else "slide left",
+                "buttonbox": "press",
+                "lever": "move down" if task.goal > task.start else "move up"}[task.part]
+    return "lift" if task.motion == "lift" else "push"
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_every_tabletop_phrasing_compiles_to_its_task(name):
+    task = TASKS[name]
+    env = TabletopEnv(name, ood="distractor")
+    env.reset(seed=2)
+    table = StateKeypoints(env).table()
+    for text in task.instructions + task.held_out:
+        program = compile_instruction(text, table)
+        assert program.stages[-1].name == _final_stage(task), text
+        if task.cube:  # the program refers to the right cube
+            cube = next(k.id for k in table if k.label == f"{task.cube} cube")
+            assert f"kp[{cube}]" in program.stages[-1].source, text
+
+
+@pytest.mark.parametrize("name", sorted(MW_TASKS))
+def test_every_metaworld_instruction_compiles(name):
+    env = MetaWorldEnv(name)
+    env.reset(seed=2)
+    table = StateKeypoints(env).table()
+    want = {"drawer-open": "open", "door-open": "open door", "button-press": "press",
+            "window-open": ("open window", "slide right"), "pick-place": "place",
+            "push": "push", "reach": "reach"}[name]
+    for text in MW_TASKS[name].instructions:
+        assert compile_instruction(text, table).stages[-1].name in want, text
+
+
+def test_state_keypoints_track_objects():
+    env = TabletopEnv("lift-red")
+    env.reset(seed=1)
+    source = StateKeypoints(env)
+    table = source.table()
+    labels = [k.label for k in table]
+    assert {"red cube", "blue cube", "pink cube", "drawer handle", "button", "lever"} <= set(
+        labels)
+    before = source.positions()
+    assert before.shape == (len(table), 3)
+    assert torch.allclose(before, torch.tensor([k.xyz for k in table]), atol=1e-6)
+    red = labels.index("red cube")
+    env.data.qpos[env._qadr("red_cube_free"):env._qadr("red_cube_free") + 3] += [0.05, 0, 0]
+    import mujoco
+
+    mujoco.mj_forward(env.model, env.data)
+    assert source.positions()[red, 0] == pytest.approx(float(before[red, 0]) + 0.05, abs=1e-6)
+    env = TabletopEnv("lift-red", ood="distractor")
+    env.reset(seed=1)
+    assert len(StateKeypoints(env).table()) > len(table)  # distractors are listed too
