@@ -5,6 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VLS=.venv/bin/vls
+VLS_PY=.venv/bin/python
 WORK=${1:-runs/bundled}
 DEST=src/vls/checkpoints
 MW_TASKS="button-press drawer-open door-open window-open reach push pick-place"
@@ -33,3 +34,7 @@ for kind in diffusion flow; do
     --seed 0 --out "$WORK/tabletop-play-$kind" --json > /dev/null
   bundle "$WORK/tabletop-play-$kind" "tabletop-play-$kind"
 done
+
+# The DynaGuide baseline's dynamics model, on the same play demonstrations (25 s)
+$VLS_PY -c "from vls.evaluation.dynaguide import train_dynamics; \
+train_dynamics('$WORK/demos-tabletop', '$DEST/tabletop-dynamics', steps=3000, progress=False)"

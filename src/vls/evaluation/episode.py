@@ -69,6 +69,7 @@ def target_program(program: RewardProgram, horizon: int) -> RewardProgram:
 
 
 _CACHE: dict[str, checkpoint.Checkpoint] = {}
+DYNAMICS = {"tabletop": "tabletop-dynamics"}  # bundled dynamics models (DynaGuide baseline)
 
 
 def _load(policy: str) -> checkpoint.Checkpoint:
@@ -97,7 +98,17 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
         "program_error": None, "stages": 0}
     runner: PolicyRunner
     program = None
-    if method.steered:
+    if method.program == "dynaguide":
+        from vls.evaluation.dynaguide import DynaGuideObjective, load_dynamics
+
+        if spec.suite not in DYNAMICS:
+            raise ValueError(f"dynaguide needs a dynamics model of the {spec.suite} suite; "
+                             f"bundled: {sorted(DYNAMICS)}")
+        source = StateKeypoints(env)
+        source.table()
+        program = DynaGuideObjective(load_dynamics(DYNAMICS[spec.suite]), spec.task, env.state,
+                                     obs)
+    elif method.steered:
         source = StateKeypoints(env)
         try:
             record["reward_synthesis_calls"] += 1

@@ -7,6 +7,9 @@
   itps             ITPS-style: guidance of the path's end towards the instruction's target
                    keypoint, the stochastic-sampling inner MCMC, one stage, no FK, no repulsion,
                    fixed strength
+  dynaguide        DynaGuide-style: guidance towards the task's goal examples through a dynamics
+                   model learned on the play data (state features; see dynaguide.py), one
+                   objective, no FK, no repulsion, no MCMC, fixed strength (tabletop only)
   vls              the paper's method: stage programs, gradient guidance, RBF repulsion, inner
                    MCMC, FK resampling, adaptive strength, Schmitt-trigger stage switching
   vls-no-grad / vls-no-fk / vls-no-rbf   one steering term removed
@@ -28,7 +31,7 @@ from vls.policies.diffusion import make_scheduler
 from vls.steering import SteeringConfig, preset
 from vls.training.checkpoint import Checkpoint, build_policy
 
-BASE_METHODS = ("base", "no-prior", "itps", "vls", "vls-no-grad", "vls-no-fk", "vls-no-rbf",
+BASE_METHODS = ("base", "no-prior", "itps", "dynaguide", "vls", "vls-no-grad", "vls-no-fk", "vls-no-rbf",
                 "vls-no-adaptive", "vls-no-schmitt")
 ABLATIONS = ("vls-no-grad", "vls-no-fk", "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt")
 
@@ -43,7 +46,7 @@ class Method:
     steered: bool = True
     steering: SteeringConfig = field(default_factory=lambda: preset("vls"))
     controller: ControllerConfig = field(default_factory=ControllerConfig)
-    program: str = "stages"  # "stages" (the compiled program) | "target" (ITPS: one reach stage)
+    program: str = "stages"  # "stages" (compiled program) | "target" (ITPS) | "dynaguide"
     prior: bool = False  # steer N(0, I) instead of the policy (no-prior)
 
 
@@ -61,6 +64,9 @@ def get_method(name: str) -> Method:
         "no-prior": Method("no-prior", prior=True),
         "itps": Method("itps", steering=preset("vls", fk=False, repulsion_scale=0.0),
                        controller=ControllerConfig(adaptive=False), program="target"),
+        "dynaguide": Method("dynaguide", steering=preset("vls", fk=False, repulsion_scale=0.0,
+                                                         mcmc_steps=1),
+                            controller=ControllerConfig(adaptive=False), program="dynaguide"),
         "vls": Method("vls"),
         "vls-no-grad": Method("vls-no-grad", steering=preset("no-grad")),
         "vls-no-fk": Method("vls-no-fk", steering=preset("no-fk")),

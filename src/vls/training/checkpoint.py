@@ -81,7 +81,8 @@ def bundled_names() -> list[str]:
     """Names of the checkpoints shipped with the package (`src/vls/checkpoints/<name>/`)."""
     if not BUNDLED.is_dir():
         return []
-    return sorted(p.name for p in BUNDLED.iterdir() if (p / "config.json").is_file())
+    return sorted(p.name for p in BUNDLED.iterdir() if (p / "config.json").is_file()
+                  and f'"format": "{FORMAT}"' in (p / "config.json").read_text())
 
 
 def resolve(name_or_path: str | Path) -> Path:
