@@ -31,8 +31,8 @@ from vls.policies.diffusion import make_scheduler
 from vls.steering import SteeringConfig, preset
 from vls.training.checkpoint import Checkpoint, build_policy
 
-BASE_METHODS = ("base", "no-prior", "itps", "dynaguide", "vls", "vls-no-grad", "vls-no-fk", "vls-no-rbf",
-                "vls-no-adaptive", "vls-no-schmitt")
+BASE_METHODS = ("base", "no-prior", "itps", "dynaguide", "vls", "vls-no-grad", "vls-no-fk",
+                "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt")
 ABLATIONS = ("vls-no-grad", "vls-no-fk", "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt")
 
 
