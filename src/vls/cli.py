@@ -156,7 +156,8 @@ def _collect(args: argparse.Namespace) -> int:
     try:
         summary = collect(lambda n: suite.make_env(n, args.ood), names, args.episodes,
                           args.seed, args.out, args.suite, args.ood, noise=args.noise,
-                          render=args.render, progress=not args.json and sys.stderr.isatty())
+                          render=args.render, progress=not args.json and sys.stderr.isatty(),
+                          hold=args.hold)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -225,6 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--noise", type=float, default=0.0,
                      help="std of Gaussian noise added to expert actions (varies the demos)")
     col.add_argument("--render", action="store_true", help="also store RGB-D from 2 cameras")
+    col.add_argument("--hold", type=_non_negative, default=0,
+                     help="keep recording the expert this many steps after success (default 0)")
     col.add_argument("--json", action="store_true")
     col.set_defaults(func=_collect)
 

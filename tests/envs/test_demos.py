@@ -27,6 +27,19 @@ def test_collect_round_trip(tmp_path):
     assert np.allclose(e.obs["state"][0, :2], e.obs["ee_pos"][0, :2], atol=0.01)  # tcp below hand
 
 
+def test_hold_records_steps_after_success(tmp_path):
+    collect(lambda n: MetaWorldEnv(n), ["reach"], 1, 5, tmp_path / "a", "metaworld", "none",
+            progress=False)
+    collect(lambda n: MetaWorldEnv(n), ["reach"], 1, 5, tmp_path / "b", "metaworld", "none",
+            progress=False, hold=7)
+    a = load_demos(tmp_path / "a/reach.hdf5")[1][0]
+    attrs, (b,) = load_demos(tmp_path / "b/reach.hdf5")
+    assert attrs["hold"] == 7 and b.success
+    assert len(b.actions) == len(a.actions) + 7
+    assert np.array_equal(b.actions[: len(a.actions)], a.actions)  # the same run, continued
+    assert b.dones.sum() == 8 and b.dones[len(a.actions) - 1] == 1
+
+
 def test_noise_varies_the_demonstrations(tmp_path):
     a = collect(lambda n: MetaWorldEnv(n), ["reach"], 1, 0, tmp_path / "a", "metaworld", "none",
                 noise=0.0, progress=False)

@@ -48,16 +48,18 @@ class Episode:
 
 
 def run_expert_episode(env: Any, seed: int, noise: float = 0.0, render: Any = None,
-                       rng: np.random.Generator | None = None) -> Episode:
+                       rng: np.random.Generator | None = None, hold: int = 0) -> Episode:
     """Roll out the env's expert once; Gaussian action noise (std `noise`) varies the demos.
 
-    The episode ends on success or at the env's step limit (`env.max_steps`)."""
+    The episode ends on success (or `hold` steps after it, so that a policy also learns to stay
+    at the goal rather than drift once there) or at the env's step limit (`env.max_steps`).
+    `success` is whether the task was achieved; `dones` is 1 from the first success step on."""
     obs, info = env.reset(seed=seed)
     policy = env.expert(seed=seed)  # after reset: experts read the episode's layout
     rng = rng or np.random.default_rng(seed)
     acts, rews, dones, states, ee = [], [], [], [], []
     images: dict[str, list[np.ndarray]] = {}
-    success = False
+    success, achieved, left = False, False, hold
     for _ in range(env.max_steps):
         a = np.clip(policy.get_action(obs) + noise * rng.standard_normal(4), -1, 1)
         states.append(obs.copy())
@@ -67,14 +69,16 @@ def run_expert_episode(env: Any, seed: int, noise: float = 0.0, render: Any = No
                 images.setdefault(f"{name}_rgb", []).append(view.rgb)
                 images.setdefault(f"{name}_depth", []).append(view.depth)
         obs, r, success, truncated, _ = env.step(a)
+        achieved = achieved or success
         acts.append(a.astype(np.float32))
         rews.append(r)
-        dones.append(success)
-        if success or truncated:
+        dones.append(achieved)
+        if truncated or (achieved and left <= 0):
             break
+        left -= int(achieved)
     data = {"state": np.array(states), "ee_pos": np.array(ee)}
     data |= {k: np.stack(v) for k, v in images.items()}
-    return Episode(seed, info["instruction"], bool(success), info["layout"],
+    return Episode(seed, info["instruction"], bool(achieved), info["layout"],
                    np.array(acts, np.float32), np.array(rews, np.float32),
                    np.array(dones, np.uint8), data)
 
@@ -156,7 +160,7 @@ def _attr(v: Any) -> Any:
 
 def collect(make_env: Callable[[str], Any], tasks: list[str], episodes: int, seed: int,
             out: str | Path, suite: str, ood: str, noise: float = 0.0, render: bool = False,
-            progress: bool = True) -> dict[str, Any]:
+            progress: bool = True, hold: int = 0) -> dict[str, Any]:
     """Record `episodes` expert episodes per task (seeds seed, seed + 1, ...) to out/<task>.hdf5.
 
     Returns the summary `{"suite", "tasks": {NAME: {"episodes", "success"}}, "out"}`."""
@@ -169,11 +173,11 @@ def collect(make_env: Callable[[str], Any], tasks: list[str], episodes: int, see
         cams = env.cameras() if render else None
         eps = []
         for i in range(episodes):
-            eps.append(run_expert_episode(env, seed + i, noise=noise, render=cams))
+            eps.append(run_expert_episode(env, seed + i, noise=noise, render=cams, hold=hold))
             bar.update(1)
             bar.set_postfix(task=name, success=sum(e.success for e in eps))
         write_demos(Path(out) / f"{name}.hdf5", eps,
-                    {"suite": suite, "task": name, "ood": ood, "noise": noise,
+                    {"suite": suite, "task": name, "ood": ood, "noise": noise, "hold": hold,
                      "env_args": {"suite": suite, "task": name, "ood": ood}})
         summary["tasks"][name] = {"episodes": episodes, "success": sum(e.success for e in eps)}
         if cams is not None:
