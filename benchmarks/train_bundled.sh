@@ -29,11 +29,14 @@ done
 
 $VLS collect --suite tabletop --tasks all --episodes 30 --seed 0 --noise 0.1 \
   --out "$WORK/demos-tabletop" --json
-for kind in diffusion flow; do
-  $VLS train --data "$WORK/demos-tabletop" --policy "$kind" --preset small --steps 3000 \
-    --seed 0 --out "$WORK/tabletop-play-$kind" --json > /dev/null
-  bundle "$WORK/tabletop-play-$kind" "tabletop-play-$kind"
-done
+# diffusion: 16000 steps with weight averaging (about 25 min alone on 2 cores); flow: the first
+# 3000-step run, without weight averaging (not yet retrained)
+$VLS train --data "$WORK/demos-tabletop" --policy diffusion --preset small --steps 16000 \
+  --seed 0 --out "$WORK/tabletop-play-diffusion" --json > /dev/null
+bundle "$WORK/tabletop-play-diffusion" tabletop-play-diffusion
+$VLS train --data "$WORK/demos-tabletop" --policy flow --preset small --steps 3000 --ema-power 0 \
+  --seed 0 --out "$WORK/tabletop-play-flow" --json > /dev/null
+bundle "$WORK/tabletop-play-flow" tabletop-play-flow
 
 # The DynaGuide baseline's dynamics model, on the same play demonstrations (25 s)
 $VLS_PY -c "from vls.evaluation.dynaguide import train_dynamics; \

@@ -59,7 +59,7 @@ def test_steering_raises_the_stage_reward(ckpt):
     off = _controller(ckpt, env, preset("vls", particles=4, guidance_scale=0.0, fk=False,
                                         repulsion_scale=0.0))
     _episode(off, env, 32)
-    on = _controller(ckpt, env, preset("vls", particles=4), ControllerConfig(lambda_max=4.0))
+    on = _controller(ckpt, env, preset("vls", particles=4))
     _episode(on, env, 32)
     r_off = np.mean([r["reward"] for r in off.trace])
     r_on = np.mean([r["reward"] for r in on.trace])

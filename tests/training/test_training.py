@@ -185,7 +185,7 @@ def test_cli_train_and_rollout(demos, tmp_path):
     assert run.returncode == 0, run.stderr
     row = json.loads(run.stdout)["tasks"]["reach"]
     assert row["episodes"] == 2 and 0 <= row["success"] <= 2
-    assert set(row["completed"]) <= {"reach"}
+    assert set(row["completed"]) <= {"reach"} and row["any"] == row["success"]
     bad = subprocess.run([sys.executable, "-m", "vls.cli", "rollout", "--suite", "metaworld",
                           "--tasks", "reach", "--policy", str(tmp_path), "--episodes", "1"],
                          capture_output=True, text=True, timeout=120)

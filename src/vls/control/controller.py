@@ -43,7 +43,7 @@ from vls.training.runner import PolicyRunner
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    lambda_max: float = 2.0  # the first chunk of a stage uses lambda_max / 2
+    lambda_max: float = 20.0  # the first chunk of a stage uses lambda_max / 2 (unit-RMS gradients)
     adaptive: bool = True  # False: lambda fixed at lambda_max / 2 (vls-no-adaptive)
     schmitt: bool = True  # False: memoryless thresholds (vls-no-schmitt)
     retry_gain: float = 1.5  # a "retry" multiplies lambda_max by this ...

@@ -83,7 +83,8 @@ def completion_checker(env: Any) -> Any:
 
 def rollout(make_env: Any, tasks: list[str], ckpt: Checkpoint, episodes: int, seed: int,
             progress: bool = False) -> dict[str, Any]:
-    """`{"tasks": {NAME: {"episodes", "success", "completed": {TASK: count}}}}`."""
+    """`{"tasks": {NAME: {"episodes", "success", "completed": {TASK: count}, "any": n}}}`, `any`
+    the episodes that completed at least one task (the play policy's measure)."""
     from tqdm import tqdm
 
     runner = PolicyRunner(ckpt, seed)
@@ -91,7 +92,7 @@ def rollout(make_env: Any, tasks: list[str], ckpt: Checkpoint, episodes: int, se
     bar = tqdm(total=len(tasks) * episodes, desc="rollout", unit="episode", disable=not progress)
     for name in tasks:
         env = make_env(name)
-        row = {"episodes": episodes, "success": 0, "completed": {}}
+        row = {"episodes": episodes, "success": 0, "completed": {}, "any": 0}
         for i in range(episodes):
             obs, _ = env.reset(seed=seed + i)
             runner.reset(seed + i)
@@ -103,6 +104,7 @@ def rollout(make_env: Any, tasks: list[str], ckpt: Checkpoint, episodes: int, se
                 if success or truncated:
                     break
             row["success"] += int(bool(success))
+            row["any"] += int(bool(completed))
             for t in completed:
                 row["completed"][t] = row["completed"].get(t, 0) + 1
             bar.update(1)
