@@ -72,8 +72,12 @@ class VLSController(PolicyRunner):
 
     def __init__(self, ckpt: Checkpoint, steering: SteeringConfig, space: ActionSpace,
                  config: ControllerConfig | None = None, manager: StageManager | None = None,
-                 seed: int = 0, prior: Any = None) -> None:
+                 seed: int = 0, prior: Any = None,
+                 tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """`tcp_offset`: the tool centre (what rewards and keypoints refer to) relative to the
+        state's first three numbers (the hand position both suites report), metres."""
         super().__init__(ckpt, seed)
+        self.tcp_offset = torch.tensor(tcp_offset, dtype=torch.float32)
         self.steering, self.space = steering, space
         self.config = config or ControllerConfig()
         self.manager = manager or OfflineStageManager()
@@ -118,7 +122,7 @@ class VLSController(PolicyRunner):
     def sample_chunk(self, condition: Tensor) -> Tensor:
         t0 = time.perf_counter()
         kp = self.source.positions()
-        hand = torch.tensor(self.state[:3], dtype=torch.float32)  # both suites: hand xyz first
+        hand = torch.tensor(self.state[:3], dtype=torch.float32) + self.tcp_offset  # tcp [3] m
         events = self._execution_events(kp, hand)
         self.executed = []
         for ev in events:

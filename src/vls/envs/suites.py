@@ -6,6 +6,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 SUITES = ("tabletop", "metaworld")
 
 
@@ -15,12 +17,15 @@ class Suite:
     tasks: dict[str, Any]  # name -> task (with .group and .instructions)
     ood_kinds: tuple[str, ...]
     make_env: Callable[[str, str], Any]  # (task, ood) -> env
-    # The arm: each action moves the mocap target by step_m * a[:3] (clipped to `workspace`,
-    # metres), and the hand follows with `eef_gain` of that on average (least-squares fit on
-    # 12 expert episodes of 60 steps, vls.rewards.decoding.fit_gain, 2026-12-14).
+    # The arm: each action moves the mocap target by step_m * a[:3] (clipped to its bounds), and
+    # the hand follows with `eef_gain` of that on average (least-squares fit on 12 expert
+    # episodes of 60 steps, vls.rewards.decoding.fit_gain, 2026-12-14). Rewards see the tool
+    # centre (between the fingertips): tcp = state[:3] + tcp_offset, and `workspace` is where
+    # the tcp can go (the mocap bounds moved by the tcp's offset below the mocap), metres.
     step_m: float = 0.01
     eef_gain: float = 1.0
     workspace: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def get_suite(name: str) -> Suite:
@@ -29,11 +34,16 @@ def get_suite(name: str) -> Suite:
         from vls.envs.tabletop.layouts import OOD_KINDS
         from vls.envs.tabletop.tasks import TASKS
 
+        below = np.array([0.0, 0.0, -0.048])  # the tcp hangs 4.8 cm below the mocap (measured)
         return Suite(name, TASKS, OOD_KINDS, TabletopEnv, eef_gain=0.83,
-                     workspace=(tuple(MOCAP_LOW.tolist()), tuple(MOCAP_HIGH.tolist())))
+                     workspace=(tuple((MOCAP_LOW + below).tolist()),
+                                tuple((MOCAP_HIGH + below).tolist())))
     if name == "metaworld":
         from vls.envs.metaworld import OOD_KINDS, TASKS, MetaWorldEnv
 
+        # state[:3] is the hand, 4.5 cm above the tcp (measured); bounds: Sawyer's mocap_low /
+        # high, moved down by the tcp's offset below the mocap (3.4-4.8 cm, lag included)
         return Suite(name, TASKS, OOD_KINDS, MetaWorldEnv, eef_gain=0.72,
-                     workspace=((-0.5, 0.4, 0.05), (0.5, 1.0, 0.5)))  # Sawyer mocap_low/high
+                     workspace=((-0.5, 0.4, 0.005), (0.5, 1.0, 0.455)),
+                     tcp_offset=(0.0, 0.0, -0.045))
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")

@@ -120,7 +120,8 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     if program is not None:
         prior = unlearned_prior(ckpt, method.controller.steer_eta) if method.prior else None
         runner = VLSController(ckpt, method.steering, action_space(spec.suite, ckpt),
-                               method.controller, seed=spec.seed, prior=prior)
+                               method.controller, seed=spec.seed, prior=prior,
+                               tcp_offset=get_suite(spec.suite).tcp_offset)
         runner.begin(program, source, seed=spec.seed)
         record["stages"] = len(program.stages)
     else:
