@@ -68,3 +68,34 @@ def test_state_keypoints_track_objects():
     env = TabletopEnv("lift-red", ood="distractor")
     env.reset(seed=1)
     assert len(StateKeypoints(env).table()) > len(table)  # distractors are listed too
+
+
+@pytest.mark.parametrize("suite", ["tabletop", "metaworld"])
+def test_decoded_tcp_reaches_where_the_real_tcp_goes(suite):
+    """The decoder's workspace is the tcp's: pressing down, decoded and simulated tcp agree."""
+    import numpy as np
+
+    from vls.envs.suites import get_suite
+    from vls.evaluation.episode import action_space
+    from vls.training import checkpoint
+
+    s = get_suite(suite)
+    task = "push-red-left" if suite == "tabletop" else "reach"
+    ckpt = checkpoint.load("tabletop-play-diffusion" if suite == "tabletop"
+                           else "metaworld-reach-diffusion")
+    env = s.make_env(task, "none")
+    obs, _ = env.reset(seed=0)
+    for _ in range(40):
+        obs, *_ = env.step(np.array([0.0, 0.0, -1.0, -1.0]))
+    tcp_now = obs[:3] + np.array(s.tcp_offset)
+    real_tcp = env.tcp if suite == "tabletop" else env.env.tcp_center
+    assert np.allclose(tcp_now, real_tcp, atol=0.01)
+    space = action_space(suite, ckpt)
+    down = torch.zeros(1, 16, 4)
+    down[..., 2] = -1.0
+    down[..., 3] = -1.0
+    norm = space.normalizer
+    chunk = (down - torch.tensor(norm.offset)) / torch.tensor(norm.scale)  # policy units
+    start = torch.tensor(tcp_now + [0, 0, 0.1], dtype=torch.float32)
+    path = space.decode(chunk, start).positions
+    assert abs(float(path[0, -1, 2]) - float(real_tcp[2])) < 0.015  # floor where the tcp stops

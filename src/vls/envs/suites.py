@@ -42,8 +42,8 @@ def get_suite(name: str) -> Suite:
         from vls.envs.metaworld import OOD_KINDS, TASKS, MetaWorldEnv
 
         # state[:3] is the hand, 4.5 cm above the tcp (measured); bounds: Sawyer's mocap_low /
-        # high, moved down by the tcp's offset below the mocap (3.4-4.8 cm, lag included)
+        # high, the floor where the tcp stops when pressed down (3.3 cm, measured)
         return Suite(name, TASKS, OOD_KINDS, MetaWorldEnv, eef_gain=0.72,
-                     workspace=((-0.5, 0.4, 0.005), (0.5, 1.0, 0.455)),
+                     workspace=((-0.5, 0.4, 0.033), (0.5, 1.0, 0.455)),
                      tcp_offset=(0.0, 0.0, -0.045))
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
