@@ -88,6 +88,8 @@ def test_offline_manager_rules():
     assert decide(Event.CLOSED, 1).action == "advance"
     assert decide(Event.CLOSED, 0).action == "hold"
     assert decide(Event.OPENED, 3).action == "hold"  # last stage
+    d = decide(Event.OPENED, 2)  # let go while carrying: grasp again
+    assert (d.action, d.stage) == ("goto", 1)
     d = decide(Event.DROPPED, 2)
     assert (d.action, d.stage) == ("goto", 1)
     assert decide(Event.STALL, 2).action == "retry"

@@ -9,7 +9,8 @@ Offline rules (stage s of S, `gripper` the event the stage ends with):
               grasp or release must happen: the adaptive strength lets the policy take over);
               any other stage goes to s + 1; the last stage holds (the program is complete).
   CLOSED      ends a "close" stage (-> s + 1); elsewhere ignored.
-  OPENED      ends an "open" stage (-> s + 1); elsewhere ignored.
+  OPENED      ends an "open" stage (-> s + 1); elsewhere it is a release of what was grasped
+              too early, handled as DROPPED.
   DROPPED     back to the last "close" stage at or before s (re-grasp).
   REINFORCE / STALL  retry the stage with stronger guidance.
   REWARD_FAILED      skip to s + 1 (or hold unguided at the last stage).
@@ -70,7 +71,9 @@ class OfflineStageManager:
             want = "close" if event is Event.CLOSED else "open"
             if grip == want and not last:
                 return Decision("advance", reason=f"gripper {want}d")
-            return Decision("hold", reason=f"gripper {want}d outside a {want} stage")
+            if event is Event.CLOSED or grip == "open":
+                return Decision("hold", reason=f"gripper {want}d outside a {want} stage")
+            event = Event.DROPPED  # released what was grasped before an "open" stage
         if event is Event.DROPPED:
             grasp = [i for i in range(s + 1) if stages[i].gripper == "close"]
             if grasp:
