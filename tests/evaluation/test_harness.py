@@ -131,7 +131,7 @@ def test_cli_demo_smoke(tmp_path):
     run = _cli("demo", "--tasks", "press-button", "--episodes", "1", "--max-steps", "16",
                "--workers", "1", "--out", str(tmp_path / "demo"))
     assert run.returncode == 0, run.stderr
-    assert "vls" in run.stdout and "base" in run.stdout
+    assert all(m in run.stdout for m in ("base", "no-prior", "vls"))
     assert (tmp_path / "demo" / "report.md").exists()
     assert len(list((tmp_path / "demo" / "videos").glob("*.mp4"))) == 2
 

@@ -9,7 +9,9 @@ import time
 from pathlib import Path
 
 DEFAULT_POLICY = {"metaworld": "metaworld-{task}-diffusion", "tabletop": "tabletop-play-diffusion"}
-DEMO_TASKS = "open-drawer,press-button,lift-red,push-blue-left"
+# tasks where steering rescues the play policy under `position` (BENCHMARKS.md), and one lift
+DEMO_TASKS = "open-drawer,lever-down,push-pink-right,lift-red"
+DEMO_METHODS = ("base", "no-prior", "vls")  # no-prior: the validity control (DESIGN.md)
 
 
 def _specs(args: argparse.Namespace, methods: list[str]):
@@ -107,7 +109,7 @@ def _demo(args: argparse.Namespace) -> int:
 
     out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     args.suite, args.instruction, args.policy = "tabletop", None, None
-    specs = _specs(args, ["base", "vls"])
+    specs = _specs(args, list(DEMO_METHODS))
     print(f"vls demo: tabletop, bundled play policy, offline reward compiler; "
           f"{len(specs)} episodes under `{args.ood}` -> {out}", file=sys.stderr)
     records = evaluate(specs, out, workers=args.workers, progress=sys.stderr.isatty())
@@ -115,8 +117,10 @@ def _demo(args: argparse.Namespace) -> int:
     print(_table(summary))
     for t in sorted({r["task"] for r in records}):
         row = {m: sum(r["success"] for r in records if r["method"] == m and r["task"] == t)
-               for m in ("base", "vls")}
-        print(f"  {t:22s} base {row['base']}/{args.episodes}   vls {row['vls']}/{args.episodes}")
+               for m in DEMO_METHODS}
+        print(f"  {t:22s} " + "   ".join(f"{m} {row[m]}/{args.episodes}" for m in DEMO_METHODS))
+    print("A steering gain counts only where vls beats both base and no-prior (the same rewards "
+          "on an unlearned prior).")
     report = write_report(out)
     args.tasks = args.tasks.split(",")[0]
     videos = _videos(args, ["base", "vls"])
@@ -160,7 +164,8 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
     rep.add_argument("--no-figures", action="store_true")
     rep.set_defaults(func=_report)
 
-    demo = sub.add_parser("demo", help="the main job: base vs VLS on a few OOD tabletop episodes")
+    demo = sub.add_parser("demo", help="the main job: base, no-prior and VLS on a few OOD "
+                                       "tabletop episodes")
     demo.add_argument("--tasks", default=DEMO_TASKS)
     demo.add_argument("--episodes", type=positive, default=2, help="per task and method")
     demo.add_argument("--ood", default="position")
