@@ -17,10 +17,11 @@ bundle() {  # copy a finished run without its optimizer state
 }
 
 for task in $MW_TASKS; do
-  episodes=50; steps=1500
+  episodes=50; steps=1500; hold=0
   if [ "$task" = push ]; then episodes=100; steps=3000; fi  # 50 / 1500 gave 11/20 in distribution
+  if [ "$task" = reach ]; then hold=20; fi  # without: 15/20, the policy drifted off the goal
   $VLS collect --suite metaworld --tasks "$task" --episodes "$episodes" --seed 0 --noise 0.1 \
-    --out "$WORK/demos-metaworld-$task" --json
+    --hold "$hold" --out "$WORK/demos-metaworld-$task" --json
   $VLS train --data "$WORK/demos-metaworld-$task" --policy diffusion --preset small \
     --steps "$steps" --seed 0 --ema-power 0 --out "$WORK/metaworld-$task-diffusion" \
     --json > /dev/null  # trained before weight averaging existed; with EMA: push 11/20, reach 15/20
