@@ -143,3 +143,19 @@ def test_ray_backend_matches_the_process_backend(tmp_path):
     on_ray = harness.evaluate(specs, tmp_path / "ray", workers=2, backend="ray", progress=False)
     key = harness.record_key
     assert sorted(map(_strip, local), key=key) == sorted(map(_strip, on_ray), key=key)
+
+
+def test_itps_objective_is_one_reach_to_the_instruction_s_target():
+    from vls.control import StateKeypoints
+    from vls.envs.tabletop.env import TabletopEnv
+    from vls.evaluation.episode import target_program
+    from vls.rewards.compiler import compile_instruction
+
+    env = TabletopEnv("push-blue-left")
+    env.reset(seed=1)
+    table = StateKeypoints(env).table()
+    program = compile_instruction("push the blue cube to the left", table)
+    itps = target_program(program, 16)
+    blue = next(k.id for k in table if k.label == "blue cube")
+    assert len(itps.stages) == 1 and f"kp[{blue}]" in itps.stages[0].source
+    assert itps.stages[0].advance == 1.0 and itps.stages[0].reinforce == 0.0  # never switches
