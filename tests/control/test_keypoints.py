@@ -99,3 +99,15 @@ def test_decoded_tcp_reaches_where_the_real_tcp_goes(suite):
     start = torch.tensor(tcp_now + [0, 0, 0.1], dtype=torch.float32)
     path = space.decode(chunk, start).positions
     assert abs(float(path[0, -1, 2]) - float(real_tcp[2])) < 0.015  # floor where the tcp stops
+
+
+@pytest.mark.parametrize("name", ["lift-red", "push-blue-left", "push-pink-right"])
+def test_instruction_perturbation_phrasings_compile_to_the_right_cube(name):
+    task = TASKS[name]
+    for seed in range(12):  # half the seeds name the cube by place ("the middle cube")
+        env = TabletopEnv(name, ood="instruction")
+        env.reset(seed=seed)
+        table = StateKeypoints(env).table()
+        cube = next(k.id for k in table if k.label == f"{task.cube} cube")
+        program = compile_instruction(env.instruction, table)
+        assert f"kp[{cube}]" in program.stages[-1].source, env.instruction

@@ -28,6 +28,7 @@ CASES = {
     "grab the red one": (["grasp", "lift"], 0),
     "lift the cube left of the drawer handle": (["grasp", "lift"], 1),
     "lift the leftmost cube": (["grasp", "lift"], 0),
+    "push the middle cube to the right": (["get behind", "push"], 2),  # x: red < pink < blue
     "pick up the cube nearest to the button": (["grasp", "lift"], 0),
     "push the red cube to the left": (["get behind", "push"], 0),
     "slide the blue block right": (["get behind", "push"], 1),

@@ -90,6 +90,13 @@ class _Scene:
 
     def resolve(self, phrase: str) -> Keypoint:
         phrase = phrase.strip().lower()
+        m = re.match(r"(?:the\s+)?(middle|centre|center)\s+(.+)", phrase)
+        if m:  # the one between the others, left to right
+            cands = sorted(self._need(m.group(2)), key=lambda k: k.xyz[0])
+            if len(cands) % 2 == 0:
+                raise CompileError(f"no single middle one among {len(cands)} "
+                                   f"{m.group(2)!r}: keypoints: {self.labels()}")
+            return cands[len(cands) // 2]
         m = re.match(r"(?:the\s+)?(leftmost|rightmost|frontmost|farthest|nearest|closest)\s+(.+)",
                      phrase)
         if m:
