@@ -21,7 +21,6 @@ from typing import Any
 from vls.evaluation.episode import EpisodeSpec, run_episode
 
 BACKENDS = ("process", "ray")
-TIMING_FIELDS = ("chunk_ms",)
 
 
 def read_records(path: str | Path) -> list[dict]:
