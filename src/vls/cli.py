@@ -79,8 +79,9 @@ def _rollout(args: argparse.Namespace) -> int:
     if selected is None:
         return 2
     suite, names = selected
-    default = {"metaworld": "metaworld-{task}-diffusion", "tabletop": "tabletop-play-diffusion"}
-    spec = args.policy or default[args.suite]
+    from vls.evaluation.cli import DEFAULT_POLICY
+
+    spec = args.policy or DEFAULT_POLICY[args.suite]
     out: dict = {"tasks": {}}
     try:
         for name in names:  # a per-task default resolves per task; a given policy serves all
