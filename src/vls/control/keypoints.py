@@ -1,8 +1,8 @@
 """Keypoint sources for the controller: a table at the start of an episode, positions per chunk.
 
 `StateKeypoints` reads the simulator state (`env.scene_points()`: label -> xyz metres) and tracks
-each keypoint by its label, so rewards follow objects that move. Grounded keypoints (RGB-D) plug
-in behind the same two methods.
+each keypoint by its label, so rewards follow objects that move. `GroundedKeypoints` grounds them
+from RGB-D views (masks, features, back-projection, clustering) and re-grounds them per chunk.
 """
 
 from __future__ import annotations
@@ -44,3 +44,33 @@ class StateKeypoints:
         if missing:
             raise ValueError(f"keypoints {missing} are no longer in the scene")
         return torch.tensor(np.stack([now[label] for label in self.labels]), dtype=torch.float32)
+
+
+class GroundedKeypoints:
+    """Keypoints grounded from RGB-D views (`vls.grounding`), re-grounded every chunk.
+
+    `views()` returns the current calibrated frames (e.g. the simulator's cameras); `labels` the
+    objects to ground (None: whatever the segmenter finds). `table()` grounds and returns the
+    keypoint table: with `kinds=("centre",)` one keypoint per object under its label (what the
+    offline compiler reads), with `("centre", "surface")` ReKep's full set (what a VLM reads
+    from the annotated image). `positions()` tracks them on fresh views.
+    """
+
+    def __init__(self, grounder: Any, views: Any, labels: list[str] | None = None,
+                 kinds: tuple[str, ...] = ("centre",)) -> None:
+        self.grounder, self.views, self.labels, self.kinds = grounder, views, labels, kinds
+        self.keypoints: list = []
+        self.grounding = None
+
+    def table(self) -> list[Keypoint]:
+        from vls.grounding.pipeline import to_table
+
+        self.grounding = self.grounder.ground(self.views(), self.labels)
+        self.keypoints = [k for k in self.grounding.keypoints if k.kind in self.kinds]
+        return to_table(self.keypoints, self.kinds)
+
+    def positions(self) -> Tensor:
+        if not self.keypoints:
+            raise ValueError("call table() before positions()")
+        self.keypoints = self.grounder.track(self.keypoints, self.views())
+        return torch.tensor([k.xyz for k in self.keypoints], dtype=torch.float32)

@@ -1,23 +1,21 @@
 """Fast offscreen RGB-D and segmentation from named MuJoCo cameras, with their calibration.
 
-Conventions, fixed here:
-  rgb           `[H, W, 3]` uint8
-  depth         `[H, W]` float32 metres along the optical axis (z-depth); 0 where nothing is hit
+Conventions: the camera model's (grounding/camera.py: rgb, z-depth in metres, K, OpenCV
+cam_to_world), plus
   segmentation  `[H, W]` int32 geom id, -1 for background
-  intrinsics K  `[3, 3]` pinhole, pixel (u, v) with u to the right and v down, centres at +0.5
-  cam_to_world  `[4, 4]` OpenCV camera frame (x right, y down, z forward) -> world, metres
 Fast settings (DESIGN.md): no shadows, no multisampling, no reflections — a 224 x 224 Meta-World
 frame drops from about 150 ms to about 11 ms on these CPUs.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import mujoco
 import numpy as np
+
+from vls.grounding.camera import backproject, intrinsics, project  # noqa: F401 (re-exported)
 
 _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])  # MuJoCo camera: x right, y up, looking along -z
 
@@ -38,12 +36,6 @@ def fast_settings(model: Any) -> None:
     model.vis.quality.offsamples = 0
 
 
-def intrinsics(fovy_deg: float, width: int, height: int) -> np.ndarray:
-    """Pinhole K from MuJoCo's vertical field of view (square pixels)."""
-    f = 0.5 * height / math.tan(math.radians(fovy_deg) / 2)
-    return np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
-
-
 def camera_pose(model: Any, data: Any, name: str) -> np.ndarray:
     """`[4, 4]` cam_to_world in the OpenCV camera convention."""
     cid = model.camera(name).id
@@ -51,25 +43,6 @@ def camera_pose(model: Any, data: Any, name: str) -> np.ndarray:
     pose[:3, :3] = data.cam_xmat[cid].reshape(3, 3) @ _MJ_TO_CV
     pose[:3, 3] = data.cam_xpos[cid]
     return pose
-
-
-def backproject(depth: np.ndarray, k: np.ndarray, cam_to_world: np.ndarray,
-                mask: np.ndarray | None = None) -> np.ndarray:
-    """World points `[N, 3]` of the pixels with depth > 0 (and in `mask`, if given)."""
-    v, u = np.nonzero((depth > 0) if mask is None else (mask & (depth > 0)))
-    z = depth[v, u].astype(np.float64)
-    x = (u + 0.5 - k[0, 2]) / k[0, 0] * z
-    y = (v + 0.5 - k[1, 2]) / k[1, 1] * z
-    cam = np.stack([x, y, z], axis=1)
-    return cam @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
-
-
-def project(points: np.ndarray, k: np.ndarray, cam_to_world: np.ndarray) -> np.ndarray:
-    """Pixel coordinates `[N, 2]` (u, v) of world points `[N, 3]` (in front of the camera)."""
-    world_to_cam = np.linalg.inv(cam_to_world)
-    cam = points @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
-    uv = cam[:, :2] / cam[:, 2:3] * np.array([k[0, 0], k[1, 1]]) + k[:2, 2]
-    return uv - 0.5
 
 
 class Cameras:

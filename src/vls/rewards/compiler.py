@@ -86,7 +86,11 @@ class _Scene:
         if not scored:
             return []
         best = max(s for s, _ in scored)
-        return [k for s, k in scored if s == best]
+        scored = [k for s, k in scored if s == best]
+        # among equals the closest names win: "red cube" over "red cube 2" (a grounded table
+        # lists an object's centre under its label and its surface points numbered)
+        extra = {k.id: len(set(_words(k.label)) - want) for k in scored}
+        return [k for k in scored if extra[k.id] == min(extra.values())]
 
     def resolve(self, phrase: str) -> Keypoint:
         phrase = phrase.strip().lower()

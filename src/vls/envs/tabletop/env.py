@@ -31,6 +31,7 @@ STATE_FIELDS = (("tcp", 3), ("gripper", 1), ("cube_pos", 9), ("cube_quat", 12),
 MOCAP_LOW, MOCAP_HIGH = np.array([-0.5, 0.15, 0.05]), np.array([0.5, 1.0, 0.5])
 HAND_INIT = np.array([0.0, 0.5, 0.2])
 CAMERAS = ("front", "overhead")
+GROUNDING_CAMERAS = ("front", "overhead", "side")  # a third view: fewer hidden sides
 FRAME_SKIP = 5
 
 

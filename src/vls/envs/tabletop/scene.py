@@ -100,6 +100,7 @@ def compose(root: Path) -> str:
     <include file="../objects/assets/xyz_base.xml"/>
     <camera name="front" pos="-0.7 0.05 1.0" xyaxes="0.650 -0.760 0 0.546 0.467 0.696" fovy="55"/>
     <camera name="overhead" pos="0 0.66 1.35" xyaxes="1 0 0 0 1 0" fovy="55"/>
+    <camera name="side" pos="0.75 0.15 0.85" xyaxes="0.555 0.832 0 -0.552 0.368 0.748" fovy="55"/>
     {bodies}
     {cubes}
     {distractors}

@@ -1,0 +1,180 @@
+"""`vls ground` and `vls bench grounding`: ground a tabletop scene and measure it against the
+simulator's ground truth.
+
+Errors per object (metres): `center_error_m`, the object's centre keypoint to the centre of its
+geoms' bounding box; `max_surface_error_m`, the farthest of its surface keypoints from its exact
+surface (meshes: point-to-triangle; the centre keypoint lies inside and is not counted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def make_grounder(env: Any, segmenter: str = "simulator", features: str = "color") -> Any:
+    """`segmenter`: simulator | sam:PATH_OR_ID (boxes from the simulator's masks);
+    `features`: color | dinov2:PATH_OR_ID."""
+    from vls.envs.tabletop.grounding import object_labels
+    from vls.grounding.camera import GroundingError
+    from vls.grounding.features import ColorFeatures, Dinov2Features
+    from vls.grounding.pipeline import Grounder
+    from vls.grounding.segmentation import SamSegmenter, SimulatorBoxes, SimulatorSegmenter
+
+    sim = SimulatorSegmenter(object_labels(env))
+    if segmenter == "simulator":
+        seg = sim
+    elif segmenter.startswith("sam:"):
+        seg = SamSegmenter(segmenter[4:], boxes=SimulatorBoxes(sim))
+    else:
+        raise GroundingError(f"--segmenter {segmenter!r}: use simulator or sam:PATH_OR_ID")
+    if features == "color":
+        feats = ColorFeatures()
+    elif features.startswith("dinov2:"):
+        feats = Dinov2Features(features[7:])
+    else:
+        raise GroundingError(f"--features {features!r}: use color or dinov2:PATH_OR_ID")
+    return Grounder(seg, feats)
+
+
+def measure(env: Any, grounding: Any, labels: list[str]) -> dict[str, Any]:
+    from vls.envs.tabletop.grounding import ground_truth
+
+    objects = {}
+    for label in labels:
+        kps = [k for k in grounding.keypoints if k.object == label]
+        row: dict[str, Any] = {"keypoints": len(kps), "center_error_m": None,
+                               "max_surface_error_m": None}
+        if kps:
+            centre, distance = ground_truth(env, label)
+            row["center_error_m"] = float(np.linalg.norm(np.array(kps[0].xyz) - centre))
+            surface = [k.xyz for k in kps if k.kind == "surface"]
+            row["max_surface_error_m"] = float(distance(np.array(surface)).max()) \
+                if surface else 0.0
+        objects[label] = row
+    errors = [r["center_error_m"] for r in objects.values() if r["center_error_m"] is not None]
+    return {"objects": objects, "median_center_error_m": float(np.median(errors))
+            if errors else None}
+
+
+def ground_scene(seed: int, ood: str, task: str = "open-drawer", segmenter: str = "simulator",
+                 features: str = "color", out: str | Path | None = None) -> dict[str, Any]:
+    from vls.envs.tabletop import grounding as tg
+    from vls.envs.tabletop.env import GROUNDING_CAMERAS, TabletopEnv
+
+    env = TabletopEnv(task, ood)
+    env.reset(seed=seed)
+    cams = env.cameras(GROUNDING_CAMERAS)
+    try:
+        grounder = make_grounder(env, segmenter, features)
+        t0 = time.perf_counter()
+        frames = tg.frames(env, cams)
+        render_ms = 1000 * (time.perf_counter() - t0)
+        labels = tg.present(env)
+        result = grounder.ground(frames, labels)
+        report = measure(env, result, labels)
+    finally:
+        cams.close()
+    report.update(ms_per_frame=result.ms, render_ms=render_ms, views=len(frames),
+                  missing=result.missing, seed=seed, ood=ood)
+    if out is not None:
+        _write(Path(out), frames, result, report)
+    return report
+
+
+def _write(out: Path, frames: list, result: Any, report: dict) -> None:
+    import imageio.v3 as iio
+
+    from vls.grounding.annotate import annotate
+
+    out.mkdir(parents=True, exist_ok=True)
+    table = [{"id": k.id, "label": k.label, "xyz": list(k.xyz)} for k in result.keypoints]
+    detail = [{"id": k.id, "object": k.object, "kind": k.kind} for k in result.keypoints]
+    (out / "keypoints.json").write_text(json.dumps(
+        {"keypoints": table, "detail": detail, **report}, indent=1))
+    for f in frames:
+        iio.imwrite(out / f"annotated_{f.name}.png", annotate(f, result.keypoints))
+
+
+def bench(seeds: int, oods: list[str], first_seed: int = 0, progress: bool = False
+          ) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    rows = []
+    jobs = [(o, s) for o in oods for s in range(first_seed, first_seed + seeds)]
+    for ood, seed in tqdm(jobs, disable=not progress, desc="grounding"):
+        rows.append(ground_scene(seed, ood))
+    out: dict[str, Any] = {}
+    for ood in oods:
+        rs = [r for r in rows if r["ood"] == ood]
+        objs = [o for r in rs for o in r["objects"].values()]
+        found = [o for o in objs if o["keypoints"]]
+        out[ood] = {
+            "scenes": len(rs), "objects": len(objs), "objects_with_keypoints": len(found),
+            "median_center_error_m": float(np.median([o["center_error_m"] for o in found])),
+            "p90_center_error_m": float(np.percentile([o["center_error_m"] for o in found], 90)),
+            "max_surface_error_m": float(max(o["max_surface_error_m"] for o in found)),
+            "keypoints_per_object_max": max(o["keypoints"] for o in found),
+            "keypoints_per_object_mean": float(np.mean([o["keypoints"] for o in found])),
+            "ms_per_frame_median": float(np.median([r["ms_per_frame"] for r in rs[1:] or rs])),
+            "render_ms_median": float(np.median([r["render_ms"] for r in rs])),
+            "missing": sorted({m for r in rs for m in r["missing"]})}
+    return out
+
+
+def _ground(args: argparse.Namespace) -> int:
+    from vls.grounding.camera import GroundingError
+
+    if args.suite != "tabletop":
+        print("error: grounding is available for --suite tabletop", file=sys.stderr)
+        return 2
+    try:
+        report = ground_scene(args.seed, args.ood, args.task, args.segmenter, args.features,
+                              args.out)
+    except (GroundingError, KeyError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps({k: report[k] for k in ("objects", "median_center_error_m",
+                                                  "ms_per_frame")}))
+        return 0
+    for label, row in report["objects"].items():
+        c, s = row["center_error_m"], row["max_surface_error_m"]
+        print(f"{label:16s} {row['keypoints']} keypoints" + (
+            f"  centre error {100 * c:.2f} cm  surface error {100 * s:.2f} cm" if row[
+                "keypoints"] else "  (not found)"))
+    print(f"median centre error {100 * report['median_center_error_m']:.2f} cm, "
+          f"{report['ms_per_frame']:.0f} ms per frame ({report['views']} views) -> {args.out}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    result = bench(args.seeds, args.ood.split(","), args.seed,
+                   progress=not args.json and sys.stderr.isatty())
+    print(json.dumps(result, indent=None if args.json else 1))
+    return 0
+
+
+def add_parsers(sub: Any, bench_sub: Any, positive: Any, non_negative: Any) -> None:
+    g = sub.add_parser("ground", help="ground a tabletop scene into 3D keypoints")
+    g.add_argument("--suite", default="tabletop")
+    g.add_argument("--seed", type=non_negative, default=0)
+    g.add_argument("--ood", default="none")
+    g.add_argument("--task", default="open-drawer", help="the task whose layout is sampled")
+    g.add_argument("--segmenter", default="simulator", help="simulator | sam:PATH_OR_ID")
+    g.add_argument("--features", default="color", help="color | dinov2:PATH_OR_ID")
+    g.add_argument("--out", required=True, help="folder: keypoints.json, annotated_<view>.png")
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(func=_ground)
+    b = bench_sub.add_parser("grounding", help="grounding error and time over many scenes")
+    b.add_argument("--seeds", type=positive, default=20)
+    b.add_argument("--seed", type=non_negative, default=0, help="first seed")
+    b.add_argument("--ood", default="none,position,distractor")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=_bench)

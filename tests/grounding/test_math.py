@@ -1,0 +1,126 @@
+"""Camera model, frame validation, proposal and tracking on synthetic clouds (no simulator)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vls.grounding.camera import GroundingError, RGBDFrame, backproject, intrinsics, project
+from vls.grounding.keypoints import ObjectCloud, ProposalConfig, clean, propose, track
+
+K = intrinsics(60.0, 64, 48)
+POSE = np.eye(4)
+POSE[:3, 3] = (0.1, -0.2, 0.5)
+
+
+def frame(depth=None, **kw):
+    depth = np.full((48, 64), 1.0, np.float32) if depth is None else depth
+    rgb = kw.pop("rgb", np.zeros(depth.shape + (3,), np.uint8))
+    return RGBDFrame(rgb, depth, kw.pop("k", K), kw.pop("pose", POSE), **kw)
+
+
+def test_backprojection_golden_and_round_trip():
+    depth = np.zeros((48, 64), np.float32)
+    depth[23, 31] = 2.0  # pixel (u 31, v 23): its centre (31.5, 23.5) is the principal point
+    k = np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
+    pts = backproject(depth, k, POSE)
+    np.testing.assert_allclose(pts, [[0.1, -0.2, 2.5]])  # straight ahead, 2 m
+    rng = np.random.default_rng(0)
+    full = rng.uniform(0.5, 3.0, (48, 64)).astype(np.float32)
+    world = backproject(full, K, POSE)
+    uv = project(world, K, POSE)
+    v, u = np.nonzero(full > 0)
+    np.testing.assert_allclose(uv, np.stack([u, v], 1), atol=1e-6)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(depth=np.full((48, 60), 1.0, np.float32), rgb=np.zeros((48, 64, 3), np.uint8)),
+     "differ in size"),
+    (dict(depth=np.full((48, 64), np.nan, np.float32)), "no valid pixel"),
+    (dict(depth=np.zeros((48, 64), np.float32)), "no valid pixel"),
+    (dict(depth=np.full((48, 64), -1.0, np.float32)), ">= 0"),
+    (dict(depth=np.full((48, 64), 1, np.int32)), "float"),
+    (dict(rgb=np.zeros((48, 64, 3), np.float32)), "uint8"),
+    (dict(k=np.zeros((3, 3))), "pinhole"),
+    (dict(pose=np.full((4, 4), np.nan)), "cam_to_world"),
+    (dict(segmentation=np.zeros((10, 10), np.int32)), "segmentation"),
+])
+def test_bad_frames_are_refused_clearly(bad, match):
+    depth = bad.pop("depth", None)
+    if "rgb" in bad and depth is None:
+        depth = np.full((48, 64), 1.0, np.float32)
+    with pytest.raises(GroundingError, match=match):
+        frame(depth, **bad)
+
+
+def test_nan_depth_pixels_are_missing_not_points():
+    depth = np.full((48, 64), 1.0, np.float32)
+    depth[:10] = np.nan
+    f = frame(depth)
+    assert len(f.points()) == 38 * 64 and np.isfinite(f.points()).all()
+    with pytest.raises(GroundingError, match="mask"):
+        f.points(np.ones((5, 5), bool))
+
+
+def box_cloud(centre, half=(0.02, 0.02, 0.02), n=600, seed=0):
+    """Points on the surface of an axis-aligned box, features = which face."""
+    rng = np.random.default_rng(seed)
+    face = rng.integers(0, 6, n)
+    p = rng.uniform(-1, 1, (n, 3))
+    p[np.arange(n), face // 2] = np.where(face % 2, 1.0, -1.0)
+    feats = np.eye(6)[face] + 0.01 * rng.standard_normal((n, 6))
+    return p * np.array(half) + np.array(centre), feats
+
+
+def test_proposal_centre_count_membership_and_stable_ids():
+    pts, feats = box_cloud((0.1, 0.6, 0.02))
+    cfg = ProposalConfig(max_per_object=4)
+    kps = propose([ObjectCloud("red cube", pts, feats)], cfg)
+    assert kps[0].kind == "centre" and kps[0].label == "red cube"
+    np.testing.assert_allclose(kps[0].xyz, (0.1, 0.6, 0.02), atol=2e-3)
+    surface = [k for k in kps if k.kind == "surface"]
+    assert 1 <= len(surface) <= 4 and [k.id for k in kps] == list(range(len(kps)))
+    for k in surface:  # observed points, not cluster means in the air
+        assert np.linalg.norm(pts - np.array(k.xyz), axis=1).min() < 1e-12
+        assert k.label.startswith("red cube point ")
+    again = propose([ObjectCloud("red cube", pts, feats)], cfg)
+    assert again == kps
+
+
+def test_outliers_are_dropped_before_the_centre():
+    pts, feats = box_cloud((0.0, 0.5, 0.02))
+    stray = np.array([[0.3, 0.5, 0.0]] * 3)  # a mask edge that bled onto the table
+    cloud = ObjectCloud("cube", np.concatenate([pts, stray]), np.concatenate([feats, feats[:3]]))
+    assert len(clean(cloud, ProposalConfig()).points) == len(pts)
+    kps = propose([cloud], ProposalConfig())
+    np.testing.assert_allclose(kps[0].xyz, (0.0, 0.5, 0.02), atol=2e-3)
+
+
+def test_near_candidates_merge_and_workspace_filters():
+    pts, feats = box_cloud((0.0, 0.5, 0.02), half=(0.004, 0.004, 0.004))  # 8 mm: one keypoint
+    kps = propose([ObjectCloud("bead", pts, feats)], ProposalConfig(max_per_object=6))
+    assert sum(k.kind == "surface" for k in kps) == 1
+    far = propose([ObjectCloud("bead", pts, feats)], ProposalConfig(
+        workspace=((0.5, 0.5, 0.0), (1.0, 1.0, 1.0))))
+    assert far == []
+
+
+def test_bounded_count_on_a_big_dense_cloud():
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-0.5, 0.5, (20000, 3))  # real depth: many points, no structure
+    kps = propose([ObjectCloud("table", pts, rng.standard_normal((20000, 16)))],
+                  ProposalConfig(max_per_object=5))
+    assert len(kps) <= 6
+
+
+def test_tracking_follows_a_moved_object_and_marks_unseen_ones_stale():
+    pts, feats = box_cloud((0.0, 0.5, 0.02))
+    cfg = ProposalConfig()
+    kps = propose([ObjectCloud("cube", pts, feats)], cfg)
+    shift = np.array([0.05, -0.03, 0.1])
+    moved = track(kps, [ObjectCloud("cube", pts + shift, np.zeros((len(pts), 0)))], cfg)
+    for a, b in zip(kps, moved, strict=True):
+        assert (a.id, a.label) == (b.id, b.label) and not b.stale
+        np.testing.assert_allclose(np.array(b.xyz) - a.xyz, shift, atol=3e-3)
+    unseen = track(kps, [], cfg)
+    assert all(k.stale for k in unseen) and [k.xyz for k in unseen] == [k.xyz for k in kps]
