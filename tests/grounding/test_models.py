@@ -108,3 +108,72 @@ def test_missing_weights_are_a_clear_error(tmp_path):
         SamSegmenter(tmp_path / "nothing")
     with pytest.raises(GroundingError, match="cannot load DINOv2"):
         Dinov2Features(tmp_path / "nothing")
+
+
+@pytest.fixture(scope="module")
+def tiny_owl(tmp_path_factory):
+    import json
+
+    import torch
+    from transformers import (
+        CLIPTokenizer,
+        Owlv2Config,
+        Owlv2ForObjectDetection,
+        Owlv2ImageProcessor,
+        Owlv2Processor,
+    )
+
+    path = tmp_path_factory.mktemp("owlv2")
+    vocab = {"<|startoftext|>": 0, "<|endoftext|>": 1}
+    for c in "abcdefghijklmnopqrstuvwxyz":
+        vocab[c], vocab[c + "</w>"] = len(vocab), len(vocab) + 1
+    (path / "vocab.json").write_text(json.dumps(vocab))
+    (path / "merges.txt").write_text("#version: 0.2\n")
+    tok = CLIPTokenizer(str(path / "vocab.json"), str(path / "merges.txt"),
+                        pad_token="<|endoftext|>")
+    torch.manual_seed(0)
+    small = dict(hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2)
+    model = Owlv2ForObjectDetection(Owlv2Config(
+        text_config=dict(vocab_size=len(vocab), max_position_embeddings=16, **small),
+        vision_config=dict(image_size=64, patch_size=16, **small), projection_dim=32))
+    with torch.no_grad():  # random heads saturate; zeroed last layers give OWLv2's prior grid
+        for p in (*model.box_head.dense2.parameters(), *model.class_head.logit_shift.parameters(),
+                  *model.class_head.logit_scale.parameters()):
+            p.zero_()
+    model.save_pretrained(path)
+    Owlv2Processor(image_processor=Owlv2ImageProcessor(size={"height": 64, "width": 64}),
+                   tokenizer=tok).save_pretrained(path)
+    return path
+
+
+def test_owlv2_boxes_prompt_sam(tiny_owl, tiny_sam):
+    from vls.grounding.detection import OwlDetector
+
+    frame = scene()
+    det = OwlDetector(tiny_owl, threshold=0.0)
+    boxes = det.boxes(frame, ["red cube", "button"])
+    assert set(boxes) == {"red cube", "button"}
+    for u0, v0, u1, v1 in boxes.values():
+        assert 0 <= u0 < u1 <= 64 and 0 <= v0 < v1 <= 48
+    assert OwlDetector(tiny_owl, threshold=1.01).boxes(frame, ["red cube"]) == {}
+    masks = SamSegmenter(tiny_sam, boxes=det, min_score=-1e9).segment(frame, ["red cube"])
+    assert [m.label for m in masks] == ["red cube"]
+    with pytest.raises(GroundingError, match="labels"):
+        det.boxes(frame, None)
+    with pytest.raises(GroundingError, match="cannot load OWLv2"):
+        OwlDetector(tiny_owl / "missing")
+
+
+def test_ground_cli_with_real_backends(tiny_sam, tiny_dinov2, tmp_path, capsys):
+    """The CLI loads both models from folders and runs them on a rendered scene; a random SAM's
+    masks all fall under the score / size filters, which must end in a clear error."""
+    from vls.cli import main
+
+    rc = main(["ground", "--seed", "0", "--segmenter", f"sam:{tiny_sam}", "--features",
+               f"dinov2:{tiny_dinov2}", "--out", str(tmp_path), "--json"])
+    assert rc == 1 and "no object in view got keypoints" in capsys.readouterr().err
+    assert main(["ground", "--segmenter", "sam:/no/such/folder", "--out", str(tmp_path)]) == 1
+    assert "cannot load SAM" in capsys.readouterr().err
+    assert main(["ground", "--segmenter", f"sam:{tiny_sam}", "--boxes", "magic",
+                 "--out", str(tmp_path)]) == 1
+    assert "--boxes" in capsys.readouterr().err

@@ -18,9 +18,10 @@ from typing import Any
 import numpy as np
 
 
-def make_grounder(env: Any, segmenter: str = "simulator", features: str = "color") -> Any:
-    """`segmenter`: simulator | sam:PATH_OR_ID (boxes from the simulator's masks);
-    `features`: color | dinov2:PATH_OR_ID."""
+def make_grounder(env: Any, segmenter: str = "simulator", features: str = "color",
+                  boxes: str = "simulator") -> Any:
+    """`segmenter`: simulator | sam:PATH_OR_ID (prompted with `boxes`: simulator — the boxes of
+    the simulator's masks — or owlv2:PATH_OR_ID); `features`: color | dinov2:PATH_OR_ID."""
     from vls.envs.tabletop.grounding import object_labels
     from vls.grounding.camera import GroundingError
     from vls.grounding.features import ColorFeatures, Dinov2Features
@@ -31,7 +32,15 @@ def make_grounder(env: Any, segmenter: str = "simulator", features: str = "color
     if segmenter == "simulator":
         seg = sim
     elif segmenter.startswith("sam:"):
-        seg = SamSegmenter(segmenter[4:], boxes=SimulatorBoxes(sim))
+        if boxes == "simulator":
+            source = SimulatorBoxes(sim)
+        elif boxes.startswith("owlv2:"):
+            from vls.grounding.detection import OwlDetector
+
+            source = OwlDetector(boxes[6:])
+        else:
+            raise GroundingError(f"--boxes {boxes!r}: use simulator or owlv2:PATH_OR_ID")
+        seg = SamSegmenter(segmenter[4:], boxes=source)
     else:
         raise GroundingError(f"--segmenter {segmenter!r}: use simulator or sam:PATH_OR_ID")
     if features == "color":
@@ -64,7 +73,8 @@ def measure(env: Any, grounding: Any, labels: list[str]) -> dict[str, Any]:
 
 
 def ground_scene(seed: int, ood: str, task: str = "open-drawer", segmenter: str = "simulator",
-                 features: str = "color", out: str | Path | None = None) -> dict[str, Any]:
+                 features: str = "color", out: str | Path | None = None,
+                 boxes: str = "simulator") -> dict[str, Any]:
     from vls.envs.tabletop import grounding as tg
     from vls.envs.tabletop.env import GROUNDING_CAMERAS, TabletopEnv
 
@@ -72,7 +82,7 @@ def ground_scene(seed: int, ood: str, task: str = "open-drawer", segmenter: str 
     env.reset(seed=seed)
     cams = env.cameras(GROUNDING_CAMERAS)
     try:
-        grounder = make_grounder(env, segmenter, features)
+        grounder = make_grounder(env, segmenter, features, boxes)
         t0 = time.perf_counter()
         frames = tg.frames(env, cams)
         render_ms = 1000 * (time.perf_counter() - t0)
@@ -136,7 +146,7 @@ def _ground(args: argparse.Namespace) -> int:
         return 2
     try:
         report = ground_scene(args.seed, args.ood, args.task, args.segmenter, args.features,
-                              args.out)
+                              args.out, args.boxes)
     except (GroundingError, KeyError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -168,6 +178,8 @@ def add_parsers(sub: Any, bench_sub: Any, positive: Any, non_negative: Any) -> N
     g.add_argument("--ood", default="none")
     g.add_argument("--task", default="open-drawer", help="the task whose layout is sampled")
     g.add_argument("--segmenter", default="simulator", help="simulator | sam:PATH_OR_ID")
+    g.add_argument("--boxes", default="simulator",
+                   help="SAM's box prompts: simulator | owlv2:PATH_OR_ID")
     g.add_argument("--features", default="color", help="color | dinov2:PATH_OR_ID")
     g.add_argument("--out", required=True, help="folder: keypoints.json, annotated_<view>.png")
     g.add_argument("--json", action="store_true")
