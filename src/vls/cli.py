@@ -117,6 +117,17 @@ def _rewards_compile(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _rewards_synthesize(args: argparse.Namespace) -> int:
+    from vls.vlm.cli import synthesize_to_json
+
+    ok, out, log = synthesize_to_json(args.instruction, args.keypoints, args.image, args.vlm,
+                                      args.cache, args.horizon, args.timeout)
+    if out:
+        print(out)
+    print(log, file=sys.stderr)
+    return 0 if ok else 1
+
+
 def _select_tasks(args: argparse.Namespace):
     """`(suite, task names)` from --suite / --tasks / --ood, or None after printing why not."""
     from vls.envs.suites import get_suite
@@ -209,6 +220,18 @@ def build_parser() -> argparse.ArgumentParser:
                       help='JSON: [{"id": 0, "label": "red cube", "xyz": [x, y, z]}, ...]')
     comp.add_argument("--horizon", type=_positive, default=16, help="chunk length T (16)")
     comp.set_defaults(func=_rewards_compile)
+    syn = rewards_sub.add_parser(
+        "synthesize", help="a VLM (or the offline compiler) writes the program; prints its JSON "
+                           "after validation")
+    syn.add_argument("instruction")
+    syn.add_argument("--keypoints", required=True, help="keypoint table JSON, as for compile")
+    syn.add_argument("--image", help="PNG of the scene (the annotated image), sent to the model")
+    syn.add_argument("--vlm", default="offline", help="offline | openai:MODEL | anthropic:MODEL "
+                     "| openai-compatible:BASE_URL,MODEL | replay:DIR")
+    syn.add_argument("--cache", help="folder caching requests and answers (replay:DIR reads it)")
+    syn.add_argument("--timeout", type=float, default=60.0, help="seconds per request (60)")
+    syn.add_argument("--horizon", type=_positive, default=16, help="chunk length T (16)")
+    syn.set_defaults(func=_rewards_synthesize)
 
     tasks = sub.add_parser("tasks", help="list a suite's tasks, groups and instructions")
     tasks.add_argument("--suite", choices=("tabletop", "metaworld"), required=True)

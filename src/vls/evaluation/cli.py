@@ -12,6 +12,9 @@ DEFAULT_POLICY = {"metaworld": "metaworld-{task}-diffusion", "tabletop": "tablet
 # tasks where steering rescues the play policy under `position` (BENCHMARKS.md), and one lift
 DEMO_TASKS = "open-drawer,lever-down,push-pink-right,lift-red"
 DEMO_METHODS = ("base", "no-prior", "vls")  # no-prior: the validity control (DESIGN.md)
+VLM_HELP = ("who writes the reward programs and decides stages: offline (the compiler) | "
+            "openai:MODEL | anthropic:MODEL | openai-compatible:BASE_URL,MODEL | replay:DIR "
+            "(DIR: an earlier run's OUT/vlm-cache); requests are cached in OUT/vlm-cache")
 
 
 def _specs(args: argparse.Namespace, methods: list[str]):
@@ -30,8 +33,15 @@ def _specs(args: argparse.Namespace, methods: list[str]):
     specs = []
     for t in tasks:
         specs += plan(args.suite, [t], args.ood, methods, args.episodes, args.seed,
-                      policy.format(task=t), args.instruction, args.max_steps)
+                      policy.format(task=t), args.instruction, args.max_steps, args.vlm)
     return specs
+
+
+def _check_vlm(spec: str) -> None:
+    """Fail before any episode on a bad `--vlm` spec, a missing key or an empty replay folder."""
+    from vls.vlm import make_backend
+
+    make_backend(spec)
 
 
 def _table(summary: dict) -> str:
@@ -55,6 +65,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     try:
         methods = parse_methods(args.methods, args.particles)
+        _check_vlm(args.vlm)
         specs = _specs(args, methods)
         records = evaluate(specs, args.out, workers=args.workers, backend=args.backend,
                            progress=not args.json and sys.stderr.isatty())
@@ -75,6 +86,7 @@ def _eval(args: argparse.Namespace) -> int:
 def _videos(args: argparse.Namespace, methods: list[str]) -> list[Path]:
     """One video per method and task: the first seed's episode, rerun with frames."""
     from vls.evaluation.episode import run_episode
+    from vls.evaluation.harness import with_vlm_cache
     from vls.evaluation.video import write_video
 
     out = []
@@ -84,7 +96,7 @@ def _videos(args: argparse.Namespace, methods: list[str]) -> list[Path]:
             continue
         seen.add((spec.method, spec.task))
         frames: list = []
-        rec = run_episode(spec, frames=frames, camera="front")
+        rec = run_episode(with_vlm_cache(spec, args.out), frames=frames, camera="front")
         tag = "success" if rec["success"] else "fail"
         out.append(write_video(frames, Path(args.out) / "videos" /
                                f"{spec.method}_{spec.task}_{spec.ood}_s{spec.seed}_{tag}.mp4"))
@@ -108,9 +120,15 @@ def _demo(args: argparse.Namespace) -> int:
     from vls.evaluation.report import write_report
 
     out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
-    args.suite, args.instruction, args.policy = "tabletop", None, None
+    args.suite, args.instruction, args.policy, args.out = "tabletop", None, None, str(out)
+    try:
+        _check_vlm(args.vlm)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     specs = _specs(args, list(DEMO_METHODS))
-    print(f"vls demo: tabletop, bundled play policy, offline reward compiler; "
+    reasoner = "offline reward compiler" if args.vlm == "offline" else f"VLM {args.vlm}"
+    print(f"vls demo: tabletop, bundled play policy, {reasoner}; "
           f"{len(specs)} episodes under `{args.ood}` -> {out}", file=sys.stderr)
     records = evaluate(specs, out, workers=args.workers, progress=sys.stderr.isatty())
     summary = summarize(records, "tabletop", args.ood)
@@ -154,6 +172,7 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
     ev.add_argument("--workers", type=positive, default=1, help="parallel episode processes")
     ev.add_argument("--backend", choices=("process", "ray"), default="process")
     ev.add_argument("--out", required=True, help="run folder: episodes.jsonl (resumed), videos/")
+    ev.add_argument("--vlm", default="offline", help=VLM_HELP)
     ev.add_argument("--video", action="store_true",
                     help="also write one video per method and task, stage and reward drawn on it")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -173,4 +192,5 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
     demo.add_argument("--workers", type=positive, default=2)
     demo.add_argument("--max-steps", type=positive, default=None, help=argparse.SUPPRESS)
     demo.add_argument("--out", default=None, help="default runs/demo-<time>")
+    demo.add_argument("--vlm", default="offline", help=VLM_HELP)
     demo.set_defaults(func=_demo)

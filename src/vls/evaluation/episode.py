@@ -6,9 +6,14 @@ The record (one line of `episodes.jsonl`):
    "reward_synthesis_calls", "stages": number of program stages, "stage_reached",
    "reward_failures", "program_error" (null or why the instruction did not compile),
    "trace": per-chunk controller rows (steered methods; only with trace=True)}
+With a model (`vlm` other than "offline") the record also has "vlm" (the spec),
+"reward_synthesis_repairs", "reward_synthesis_fallback" (null, or which program took over and
+why), "stage_decision_calls" and "stage_decision_fallbacks"; "reward_synthesis_calls" then
+counts model requests (first + repairs; a cache or replay hit counts), with "offline" it is 1
+(the compiler). Offline records are unchanged.
 Keypoints come from the simulator state (`StateKeypoints`); reward programs from the offline
-compiler. An instruction that does not compile is recorded (`program_error`) and the episode is
-run unsteered, so results are never silently lost.
+compiler or the model (`vls.vlm`). An instruction that yields no program is recorded
+(`program_error`) and the episode is run unsteered, so results are never silently lost.
 """
 
 from __future__ import annotations
@@ -40,10 +45,12 @@ class EpisodeSpec:
     policy: str  # checkpoint name or path
     instruction: str | None = None  # overrides the layout's instruction
     max_steps: int | None = None  # shorter episodes than the suite's limit (smoke tests)
+    vlm: str = "offline"  # --vlm spec: who writes the programs and decides stages
+    vlm_cache: str | None = None  # folder of recorded model requests (not part of the key)
 
     def key(self) -> tuple:
         return (self.method, self.task, self.ood, self.seed, self.instruction or "",
-                self.policy, self.max_steps or 0)
+                self.policy, self.max_steps or 0, self.vlm)
 
 
 def action_space(suite_name: str, ckpt: checkpoint.Checkpoint) -> DeltaEEF:
@@ -66,6 +73,48 @@ def target_program(program: RewardProgram, horizon: int) -> RewardProgram:
                        "gripper": None, "source": "def reward(traj, kp):\n"
                        f"    return reach(traj, kp[{target}], scale=0.05)\n"}]
     return compile_program(data, horizon)
+
+
+VLM_CAMERA = {"tabletop": "front", "metaworld": "corner2"}
+
+
+def vlm_image(env: Any, cams: Any, camera: str) -> bytes:
+    """THE IMAGE THE VLM SEES (synthesis and stage decisions): for now the current RGB of the
+    suite's `camera`, `[224, 224, 3]` as PNG. To be switched to grounding's annotated image
+    (the keypoint ids drawn on it) when that lands."""
+    from vls.vlm.images import png_bytes
+
+    return png_bytes(cams.render(env.data, depth=False, segmentation=False)[camera].rgb)
+
+
+def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, table: list, instruction: str,
+                   horizon: int, record: dict[str, Any]) -> tuple:
+    """`(program, fallback program, stage manager, cameras)` from the model in `spec.vlm`;
+    the synthesis log goes into `record`. Raises RewardProgramError when no program results."""
+    from vls.vlm import SynthesisError, VLMStageManager, make_backend, synthesize_program
+
+    backend = make_backend(spec.vlm, cache_dir=spec.vlm_cache)
+    camera = VLM_CAMERA[spec.suite]
+    cams = env.cameras((camera,))
+    try:
+        program, log = synthesize_program(instruction, table, backend,
+                                          vlm_image(env, cams, camera), horizon)
+    except BaseException as e:
+        cams.close()
+        if isinstance(e, SynthesisError):
+            record.update(reward_synthesis_calls=e.log.calls,
+                          reward_synthesis_repairs=e.log.repairs,
+                          reward_synthesis_fallback=e.log.fallback)
+        raise
+    record.update(reward_synthesis_calls=log.calls, reward_synthesis_repairs=log.repairs,
+                  reward_synthesis_fallback=log.fallback)
+    try:  # the offline program takes over if the model's raises at run time
+        fallback = compile_instruction(instruction, table, horizon)
+    except RewardProgramError:
+        fallback = None
+    manager = (VLMStageManager(backend, image=lambda: vlm_image(env, cams, camera))
+               if method.program == "stages" else None)
+    return program, fallback, manager, cams
 
 
 _CACHE: dict[str, checkpoint.Checkpoint] = {}
@@ -96,8 +145,10 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
         "instruction": instruction, "requested": spec.instruction, "policy": spec.policy,
         "max_steps": spec.max_steps, "reward_synthesis_calls": 0,
         "program_error": None, "stages": 0}
+    if spec.vlm != "offline":
+        record["vlm"] = spec.vlm
     runner: PolicyRunner
-    program = None
+    program = fallback = manager = vlm_cams = None
     if method.program == "dynaguide":
         from vls.evaluation.dynaguide import DynaGuideObjective, load_dynamics
 
@@ -111,8 +162,12 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     elif method.steered:
         source = StateKeypoints(env)
         try:
-            record["reward_synthesis_calls"] += 1
-            program = compile_instruction(instruction, source.table(), ckpt.config.horizon)
+            if spec.vlm == "offline":
+                record["reward_synthesis_calls"] += 1
+                program = compile_instruction(instruction, source.table(), ckpt.config.horizon)
+            else:
+                program, fallback, manager, vlm_cams = _vlm_reasoning(
+                    spec, method, env, source.table(), instruction, ckpt.config.horizon, record)
             if method.program == "target":
                 program = target_program(program, ckpt.config.horizon)
         except (CompileError, RewardProgramError) as e:
@@ -120,9 +175,9 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     if program is not None:
         prior = unlearned_prior(ckpt, method.controller.steer_eta) if method.prior else None
         runner = VLSController(ckpt, method.steering, action_space(spec.suite, ckpt),
-                               method.controller, seed=spec.seed, prior=prior,
-                               tcp_offset=get_suite(spec.suite).tcp_offset)
-        runner.begin(program, source, seed=spec.seed)
+                               method.controller, manager=manager, seed=spec.seed,
+                               prior=prior, tcp_offset=get_suite(spec.suite).tcp_offset)
+        runner.begin(program, source, fallback=fallback, seed=spec.seed)
         record["stages"] = len(program.stages)
     else:
         runner = PolicyRunner(ckpt, spec.seed)
@@ -146,14 +201,18 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
             if success or truncated or steps == spec.max_steps:
                 break
     finally:
-        if cams is not None:
-            cams.close()
+        for c in (cams, vlm_cams):
+            if c is not None:
+                c.close()
         env.close()
     record.update(success=bool(success), steps=steps, completed=sorted(completed),
                   chunk_ms=[round(v, 2) for v in chunk_ms])
     if isinstance(runner, VLSController):
         s = runner.summary()
         record.update(stage_reached=s["stages_reached"], reward_failures=s["reward_failures"])
+        if manager is not None:
+            record.update(stage_decision_calls=manager.calls,
+                          stage_decision_fallbacks=manager.fallbacks)
         if trace:
             record["trace"] = runner.trace
     return record

@@ -15,6 +15,7 @@ import math
 import os
 from collections import defaultdict
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -41,13 +42,13 @@ def read_records(path: str | Path) -> list[dict]:
 
 def record_key(rec: dict) -> tuple:
     return (rec["method"], rec["task"], rec["ood"], rec["seed"], rec.get("requested") or "",
-            rec["policy"], rec.get("max_steps") or 0)
+            rec["policy"], rec.get("max_steps") or 0, rec.get("vlm") or "offline")
 
 
 def plan(suite: str, tasks: list[str], ood: str, methods: list[str], episodes: int, seed: int,
-         policy: str, instruction: str | None = None, max_steps: int | None = None
-         ) -> list[EpisodeSpec]:
-    return [EpisodeSpec(suite, t, ood, seed + i, m, policy, instruction, max_steps)
+         policy: str, instruction: str | None = None, max_steps: int | None = None,
+         vlm: str = "offline") -> list[EpisodeSpec]:
+    return [EpisodeSpec(suite, t, ood, seed + i, m, policy, instruction, max_steps, vlm)
             for m in methods for t in tasks for i in range(episodes)]
 
 
@@ -88,14 +89,16 @@ def _ray_map(specs: list[EpisodeSpec], workers: int) -> Iterable[dict]:
 def evaluate(specs: list[EpisodeSpec], out: str | Path, workers: int = 1,
              backend: str = "process", progress: bool = True,
              on_record: Callable[[dict], None] | None = None) -> list[dict]:
-    """Run the specs not already in `out/episodes.jsonl`; returns all records for the specs."""
+    """Run the specs not already in `out/episodes.jsonl`; returns all records for the specs.
+    Model requests (specs with a `vlm` other than offline or replay) are cached in
+    `out/vlm-cache`, which `--vlm replay:out/vlm-cache` reruns from."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; known: {BACKENDS}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "episodes.jsonl"
     done = {record_key(r) for r in read_records(path)}
-    todo = [s for s in specs if s.key() not in done]
+    todo = [with_vlm_cache(s, out) for s in specs if s.key() not in done]
     _repair_tail(path)
     from tqdm import tqdm
 
@@ -126,6 +129,13 @@ def evaluate(specs: list[EpisodeSpec], out: str | Path, workers: int = 1,
             pool.terminate()
     wanted = {s.key() for s in specs}
     return [r for r in read_records(path) if record_key(r) in wanted]
+
+
+def with_vlm_cache(spec: EpisodeSpec, out: str | Path) -> EpisodeSpec:
+    """The spec with its model requests cached under the run folder `out/vlm-cache`."""
+    if spec.vlm == "offline" or spec.vlm.startswith("replay:") or spec.vlm_cache:
+        return spec
+    return replace(spec, vlm_cache=str(Path(out) / "vlm-cache"))
 
 
 def _repair_tail(path: Path) -> None:

@@ -1,0 +1,57 @@
+"""What `vls rewards synthesize` does, as a function returning (ok, stdout text, stderr text).
+
+stdout: the validated program JSON; stderr: one line of the synthesis log (calls, repairs,
+fallback). Never lets an exception out: every failure becomes a one-line reason.
+"""
+
+from __future__ import annotations
+
+import json
+
+from vls.rewards.cli import _read
+from vls.rewards.program import parse_keypoints
+from vls.rewards.sandbox import RewardProgramError
+from vls.vlm.base import VLMError
+from vls.vlm.images import PNG_SIGNATURE
+from vls.vlm.spec import make_backend
+from vls.vlm.synthesis import SynthesisError, synthesize_program
+
+MAX_IMAGE_BYTES = 20_000_000
+
+
+def _image(path: str | None) -> bytes | None:
+    if path is None:
+        return None
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_IMAGE_BYTES + 1)
+    except OSError as e:
+        raise RewardProgramError(f"{path}: {e.strerror or e}") from None
+    if len(data) > MAX_IMAGE_BYTES:
+        raise RewardProgramError(f"{path}: larger than {MAX_IMAGE_BYTES} bytes")
+    if not data.startswith(PNG_SIGNATURE):
+        raise RewardProgramError(f"{path}: not a PNG file")
+    return data
+
+
+def synthesize_to_json(instruction: str, keypoints_path: str, image_path: str | None = None,
+                       vlm: str = "offline", cache: str | None = None, horizon: int = 16,
+                       timeout_s: float = 60.0) -> tuple[bool, str, str]:
+    try:
+        try:
+            data = json.loads(_read(keypoints_path))
+        except json.JSONDecodeError as e:
+            raise RewardProgramError(f"{keypoints_path}: not valid JSON: {e.msg}") from None
+        if isinstance(data, dict) and "keypoints" in data:
+            data = data["keypoints"]
+        keypoints = parse_keypoints(data)
+        image = _image(image_path)
+        backend = make_backend(vlm, cache_dir=cache, timeout_s=timeout_s)
+        program, log = synthesize_program(instruction, keypoints, backend, image, horizon)
+        return True, program.to_json(), "synthesis: " + json.dumps(log.to_dict())
+    except SynthesisError as e:
+        return False, "", f"error: {e}\nsynthesis: {json.dumps(e.log.to_dict())}"
+    except (RewardProgramError, VLMError) as e:
+        return False, "", f"error: {e}"
+    except Exception as e:
+        return False, "", f"error: {type(e).__name__}: {e}"
