@@ -3,8 +3,12 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
+# LeRobot's policy code for tests/policies/lerobot lives in a venv of its own (see pyproject's
+# `lerobot` extra): lerobot 0.4.4 needs --no-deps, which an extra cannot say.
+LR_VENV ?= .venv-lerobot
+LR_STAMP = $(LR_VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean lerobot
 
 $(STAMP): pyproject.toml
 	@# MuJoCo's offscreen renderer on machines without a GPU: OSMesa (Debian's libosmesa6)
@@ -14,15 +18,24 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+$(LR_STAMP): pyproject.toml
+	$(PYTHON) -m venv $(LR_VENV)
+	$(LR_VENV)/bin/python -m pip install --quiet -e '.[lerobot]'
+	$(LR_VENV)/bin/python -m pip install --quiet --no-deps lerobot==0.4.4
+	touch $(LR_STAMP)
+
+lerobot: $(LR_STAMP)
+
 demo: $(STAMP)
 	$(BIN)/vls demo
 
-test: $(STAMP)
+test: $(STAMP) $(LR_STAMP)
 	$(BIN)/ruff check src tests
 	$(BIN)/python -m pytest -q
+	$(LR_VENV)/bin/python -m pytest -q tests/policies/lerobot
 
 bench: $(STAMP)
 	$(BIN)/vls bench steering --json
 
 clean:
-	rm -rf $(VENV) build src/*.egg-info .pytest_cache
+	rm -rf $(VENV) $(LR_VENV) build src/*.egg-info .pytest_cache
