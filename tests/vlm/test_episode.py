@@ -85,7 +85,7 @@ def test_offline_records_have_no_model_fields_and_resume_keys_match(tmp_path):
     assert harness.record_key(rec) == _spec("offline", steps=8).key()
     specs = harness.plan("tabletop", ["lift-red"], "none", ["base"], 1, 3, POLICY,
                          max_steps=8, vlm="replay:somewhere")
-    assert specs[0].key()[-1] == "replay:somewhere"
+    assert specs[0].key()[-2:] == ("replay:somewhere", "state")
     assert harness.with_vlm_cache(specs[0], tmp_path) is specs[0]
     live = harness.plan("tabletop", ["lift-red"], "none", ["vls"], 1, 3, POLICY, vlm="openai:m")
     assert harness.with_vlm_cache(live[0], tmp_path).vlm_cache == str(tmp_path / "vlm-cache")

@@ -7,6 +7,7 @@ from RGB-D views (masks, features, back-projection, clustering) and re-grounds t
 
 from __future__ import annotations
 
+import time
 from typing import Any, Protocol
 
 import numpy as np
@@ -61,16 +62,21 @@ class GroundedKeypoints:
         self.grounder, self.views, self.labels, self.kinds = grounder, views, labels, kinds
         self.keypoints: list = []
         self.grounding = None
+        self.ms: list[float] = []  # wall time of each call (views + grounding), ms
 
     def table(self) -> list[Keypoint]:
         from vls.grounding.pipeline import to_table
 
+        t0 = time.perf_counter()
         self.grounding = self.grounder.ground(self.views(), self.labels)
         self.keypoints = [k for k in self.grounding.keypoints if k.kind in self.kinds]
+        self.ms.append(1000 * (time.perf_counter() - t0))
         return to_table(self.keypoints, self.kinds)
 
     def positions(self) -> Tensor:
         if not self.keypoints:
             raise ValueError("call table() before positions()")
+        t0 = time.perf_counter()
         self.keypoints = self.grounder.track(self.keypoints, self.views())
+        self.ms.append(1000 * (time.perf_counter() - t0))
         return torch.tensor([k.xyz for k in self.keypoints], dtype=torch.float32)

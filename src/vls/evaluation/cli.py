@@ -29,11 +29,15 @@ def _specs(args: argparse.Namespace, methods: list[str]):
     if args.ood not in suite.ood_kinds:
         raise ValueError(f"--ood {args.ood!r} is not available for {args.suite}; known: "
                          f"{list(suite.ood_kinds)}")
+    keypoints = getattr(args, "keypoints", "state")
+    if keypoints == "grounding" and args.suite != "tabletop":
+        raise ValueError("--keypoints grounding is available on the tabletop suite")
     policy = args.policy or DEFAULT_POLICY[args.suite]
     specs = []
     for t in tasks:
         specs += plan(args.suite, [t], args.ood, methods, args.episodes, args.seed,
-                      policy.format(task=t), args.instruction, args.max_steps, args.vlm)
+                      policy.format(task=t), args.instruction, args.max_steps, args.vlm,
+                      keypoints)
     return specs
 
 
@@ -173,6 +177,9 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
     ev.add_argument("--backend", choices=("process", "ray"), default="process")
     ev.add_argument("--out", required=True, help="run folder: episodes.jsonl (resumed), videos/")
     ev.add_argument("--vlm", default="offline", help=VLM_HELP)
+    ev.add_argument("--keypoints", choices=("state", "grounding"), default="state",
+                    help="the controller's keypoints: the simulator's scene points, or grounded "
+                         "from the RGB-D cameras every chunk (tabletop)")
     ev.add_argument("--video", action="store_true",
                     help="also write one video per method and task, stage and reward drawn on it")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -11,8 +11,10 @@ With a model (`vlm` other than "offline") the record also has "vlm" (the spec),
 why), "stage_decision_calls" and "stage_decision_fallbacks"; "reward_synthesis_calls" then
 counts model requests (first + repairs; a cache or replay hit counts), with "offline" it is 1
 (the compiler). Offline records are unchanged.
-Keypoints come from the simulator state (`StateKeypoints`); reward programs from the offline
-compiler or the model (`vls.vlm`). An instruction that yields no program is recorded
+Keypoints come from the simulator state (`StateKeypoints`) or, with `keypoints="grounding"`,
+from the RGB-D views (`GroundedKeypoints`: re-grounded every chunk; the record then has
+"keypoints": "grounding" and "grounding_ms", per-chunk grounding time); reward programs from the
+offline compiler or the model (`vls.vlm`). An instruction that yields no program is recorded
 (`program_error`) and the episode is run unsteered, so results are never silently lost.
 """
 
@@ -26,7 +28,9 @@ import torch
 
 from vls.control import StateKeypoints, VLSController
 from vls.envs.suites import get_suite
+from vls.evaluation.grounding import keypoint_source
 from vls.evaluation.methods import get_method, unlearned_prior
+from vls.grounding.camera import GroundingError
 from vls.rewards.compiler import CompileError, compile_instruction
 from vls.rewards.decoding import DeltaEEF, Normalizer
 from vls.rewards.program import RewardProgram, compile_program
@@ -47,10 +51,11 @@ class EpisodeSpec:
     max_steps: int | None = None  # shorter episodes than the suite's limit (smoke tests)
     vlm: str = "offline"  # --vlm spec: who writes the programs and decides stages
     vlm_cache: str | None = None  # folder of recorded model requests (not part of the key)
+    keypoints: str = "state"  # --keypoints: the simulator's scene points, or "grounding" (RGB-D)
 
     def key(self) -> tuple:
         return (self.method, self.task, self.ood, self.seed, self.instruction or "",
-                self.policy, self.max_steps or 0, self.vlm)
+                self.policy, self.max_steps or 0, self.vlm, self.keypoints)
 
 
 def action_space(suite_name: str, ckpt: checkpoint.Checkpoint) -> DeltaEEF:
@@ -78,17 +83,17 @@ def target_program(program: RewardProgram, horizon: int) -> RewardProgram:
 VLM_CAMERA = {"tabletop": "front", "metaworld": "corner2"}
 
 
-def vlm_image(env: Any, cams: Any, camera: str) -> bytes:
-    """THE IMAGE THE VLM SEES (synthesis and stage decisions): for now the current RGB of the
-    suite's `camera`, `[224, 224, 3]` as PNG. To be switched to grounding's annotated image
-    (the keypoint ids drawn on it) when that lands."""
+def vlm_image(env: Any, cams: Any, camera: str, source: Any) -> bytes:
+    """The image the VLM sees (synthesis and stage decisions): the suite's `camera` now with the
+    keypoints numbered on it as in the table (grounding's annotated image), PNG."""
+    from vls.evaluation.grounding import drawn_image
     from vls.vlm.images import png_bytes
 
-    return png_bytes(cams.render(env.data, depth=False, segmentation=False)[camera].rgb)
+    return png_bytes(drawn_image(env, cams, camera, source))
 
 
-def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, table: list, instruction: str,
-                   horizon: int, record: dict[str, Any]) -> tuple:
+def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, source: Any, table: list,
+                   instruction: str, horizon: int, record: dict[str, Any]) -> tuple:
     """`(program, fallback program, stage manager, cameras)` from the model in `spec.vlm`;
     the synthesis log goes into `record`. Raises RewardProgramError when no program results."""
     from vls.vlm import SynthesisError, VLMStageManager, make_backend, synthesize_program
@@ -98,7 +103,7 @@ def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, table: list, instru
     cams = env.cameras((camera,))
     try:
         program, log = synthesize_program(instruction, table, backend,
-                                          vlm_image(env, cams, camera), horizon)
+                                          vlm_image(env, cams, camera, source), horizon)
     except BaseException as e:
         cams.close()
         if isinstance(e, SynthesisError):
@@ -112,7 +117,7 @@ def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, table: list, instru
         fallback = compile_instruction(instruction, table, horizon)
     except RewardProgramError:
         fallback = None
-    manager = (VLMStageManager(backend, image=lambda: vlm_image(env, cams, camera))
+    manager = (VLMStageManager(backend, image=lambda: vlm_image(env, cams, camera, source))
                if method.program == "stages" else None)
     return program, fallback, manager, cams
 
@@ -148,7 +153,7 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     if spec.vlm != "offline":
         record["vlm"] = spec.vlm
     runner: PolicyRunner
-    program = fallback = manager = vlm_cams = None
+    program = fallback = manager = vlm_cams = kp_cams = None
     if method.program == "dynaguide":
         from vls.evaluation.dynaguide import DynaGuideObjective, load_dynamics
 
@@ -160,17 +165,22 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
         program = DynaGuideObjective(load_dynamics(DYNAMICS[spec.suite]), spec.task, env.state,
                                      obs)
     elif method.steered:
-        source = StateKeypoints(env)
+        # a model reads all grounded keypoints off the image; the compiler one per object
+        kinds = ("centre",) if spec.vlm == "offline" else ("centre", "surface")
+        source, kp_cams = keypoint_source(env, spec.suite, spec.keypoints, kinds)
+        if spec.keypoints != "state":
+            record["keypoints"] = spec.keypoints
         try:
+            table = source.table()
             if spec.vlm == "offline":
                 record["reward_synthesis_calls"] += 1
-                program = compile_instruction(instruction, source.table(), ckpt.config.horizon)
+                program = compile_instruction(instruction, table, ckpt.config.horizon)
             else:
                 program, fallback, manager, vlm_cams = _vlm_reasoning(
-                    spec, method, env, source.table(), instruction, ckpt.config.horizon, record)
+                    spec, method, env, source, table, instruction, ckpt.config.horizon, record)
             if method.program == "target":
                 program = target_program(program, ckpt.config.horizon)
-        except (CompileError, RewardProgramError) as e:
+        except (CompileError, RewardProgramError, GroundingError) as e:
             record["program_error"] = str(e)
     if program is not None:
         prior = unlearned_prior(ckpt, method.controller.steer_eta) if method.prior else None
@@ -201,7 +211,7 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
             if success or truncated or steps == spec.max_steps:
                 break
     finally:
-        for c in (cams, vlm_cams):
+        for c in (cams, vlm_cams, kp_cams):
             if c is not None:
                 c.close()
         env.close()
@@ -210,6 +220,8 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     if isinstance(runner, VLSController):
         s = runner.summary()
         record.update(stage_reached=s["stages_reached"], reward_failures=s["reward_failures"])
+        if spec.keypoints != "state":
+            record["grounding_ms"] = [round(v, 2) for v in source.ms]
         if manager is not None:
             record.update(stage_decision_calls=manager.calls,
                           stage_decision_fallbacks=manager.fallbacks)

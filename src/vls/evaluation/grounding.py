@@ -190,3 +190,47 @@ def add_parsers(sub: Any, bench_sub: Any, positive: Any, non_negative: Any) -> N
     b.add_argument("--ood", default="none,position,distractor")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=_bench)
+
+
+KEYPOINT_SOURCES = ("state", "grounding")
+
+
+def keypoint_source(env: Any, suite: str, kind: str = "state",
+                    kinds: tuple[str, ...] = ("centre",)) -> tuple[Any, Any]:
+    """The controller's keypoints for an episode: `state` (the simulator's scene points) or
+    `grounding` (RGB-D views of the grounding cameras, simulator masks, colour features,
+    re-grounded every chunk; `kinds`: which grounded keypoints the table lists). Returns
+    `(source, cameras or None)`; close the cameras after."""
+    from vls.control.keypoints import GroundedKeypoints, StateKeypoints
+
+    if kind == "state":
+        return StateKeypoints(env), None
+    if kind != "grounding":
+        raise ValueError(f"--keypoints {kind!r}: use one of {KEYPOINT_SOURCES}")
+    if suite != "tabletop":
+        raise ValueError("--keypoints grounding is available on the tabletop suite (its object "
+                         "labels and grounding cameras); use --keypoints state")
+    from vls.envs.tabletop import grounding as tg
+    from vls.envs.tabletop.env import GROUNDING_CAMERAS
+
+    cams = env.cameras(GROUNDING_CAMERAS)
+    return GroundedKeypoints(make_grounder(env), lambda: tg.frames(env, cams),
+                             tg.present(env), kinds), cams
+
+
+def drawn_image(env: Any, cams: Any, camera: str, source: Any) -> np.ndarray:
+    """The VLM's image: `camera`'s view now with the source's keypoints numbered on it (ids as
+    in the keypoint table), `[2H, 2W, 3]` uint8."""
+    from vls.control.keypoints import GroundedKeypoints
+    from vls.grounding.annotate import annotate
+    from vls.grounding.camera import RGBDFrame
+    from vls.grounding.keypoints import GroundedKeypoint
+
+    view = cams.render(env.data, depth=True, segmentation=False)[camera]
+    frame = RGBDFrame(view.rgb, view.depth, view.intrinsics, view.cam_to_world, name=camera)
+    if isinstance(source, GroundedKeypoints) and source.keypoints:
+        marks = source.keypoints
+    else:
+        marks = [GroundedKeypoint(k.id, k.label, k.label, "centre", tuple(map(float, xyz)))
+                 for k, xyz in zip(source.table(), source.positions().tolist(), strict=True)]
+    return annotate(frame, marks)

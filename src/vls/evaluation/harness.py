@@ -42,13 +42,15 @@ def read_records(path: str | Path) -> list[dict]:
 
 def record_key(rec: dict) -> tuple:
     return (rec["method"], rec["task"], rec["ood"], rec["seed"], rec.get("requested") or "",
-            rec["policy"], rec.get("max_steps") or 0, rec.get("vlm") or "offline")
+            rec["policy"], rec.get("max_steps") or 0, rec.get("vlm") or "offline",
+            rec.get("keypoints") or "state")
 
 
 def plan(suite: str, tasks: list[str], ood: str, methods: list[str], episodes: int, seed: int,
          policy: str, instruction: str | None = None, max_steps: int | None = None,
-         vlm: str = "offline") -> list[EpisodeSpec]:
-    return [EpisodeSpec(suite, t, ood, seed + i, m, policy, instruction, max_steps, vlm)
+         vlm: str = "offline", keypoints: str = "state") -> list[EpisodeSpec]:
+    return [EpisodeSpec(suite, t, ood, seed + i, m, policy, instruction, max_steps, vlm,
+                        keypoints=keypoints)
             for m in methods for t in tasks for i in range(episodes)]
 
 

@@ -90,7 +90,8 @@ class Grounder:
         t0 = time.perf_counter()
         labels = None if labels is None else list(labels)
         clouds, masks = self.clouds(frames, labels)
-        keypoints = propose(clouds, self.config)
+        with _one_thread():
+            keypoints = propose(clouds, self.config)
         if not keypoints:
             raise GroundingError("no object in view got keypoints (masks empty, filtered as too "
                                  "small / large, or without depth)")
@@ -102,4 +103,13 @@ class Grounder:
               ) -> list[GroundedKeypoint]:
         objects = list(dict.fromkeys(k.object for k in keypoints))
         clouds, _ = self.clouds(frames, objects, with_features=False)
-        return track(keypoints, clouds, self.config)
+        with _one_thread():
+            return track(keypoints, clouds, self.config)
+
+
+def _one_thread():
+    """Clustering a few thousand points gains nothing from threads, and OpenMP threads that
+    spin on shared cores (parallel episode workers) cost up to seconds per call."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(1)
