@@ -283,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
     from vls.evaluation.cli import add_parsers
 
     add_parsers(sub, _positive, _non_negative)
+    from vls.serve.cli import add_parsers as add_serve_parsers
+
+    add_serve_parsers(sub, _positive, _non_negative)
     from vls.evaluation.grounding import add_parsers as add_grounding
 
     add_grounding(sub, bench_sub, _positive, _non_negative)

@@ -1,0 +1,162 @@
+"""The wire protocol of `vls serve`: openpi's websocket policy protocol, with vls's fields.
+
+Transport (as openpi's `WebsocketPolicyServer` / `openpi_client.WebsocketClientPolicy`): on
+connect the server sends one binary frame, the msgpack-numpy packed metadata dict (`metadata()`
+in server.py). Then each binary frame from the client is one observation dict and is answered by
+one binary frame, the response dict. An error is answered by one *text* frame (the client raises
+`RuntimeError("Error in inference server: ...")`) and the connection is closed: code 1008 for an
+invalid observation, 1003 for a text frame, 1011 for a failure inside the server.
+
+Observation (keys are str; other keys are ignored):
+  "state"     float [S] or [m, S] (S = metadata "obs_dim"; float16/32/64, finite). [m, S]: the
+              states observed since the last response, oldest first, one after each executed
+              action of that response (so m <= its length), the last row the current state; the
+              server replays them through the controller exactly as an in-process run would.
+              [S]: the current state only; all actions of the last response count as executed
+              and the policy's observation history restarts from this state (inexact when
+              n_obs > 1). At an episode's start only the last row is used.
+  "prompt"    str, the instruction (openpi's field). Required at an episode's start; a prompt
+              that differs from the current one starts a new episode.
+  "reset"     bool, optional: True starts a new episode at this observation (openpi-client's
+              reset() sends nothing, so robots send this instead).
+  "seed"      int >= 0, optional, read at an episode's start: the controller's RNG seed
+              (default: the server's --seed).
+  "keypoints" {"xyz": float [K, 3] metres (world frame, K <= 256), "labels": [K str]}, the
+              robot's keypoint table now, in a fixed order. Labels are required at an episode's
+              start (they name the keypoints for reward synthesis) and, when sent later, must
+              equal the table's. Steered methods need it unless grounding fills it (keypoints.py).
+  "image"     uint8 [H, W, 3], optional: the view a VLM (`--vlm`) reads when it writes the
+              episode's program and decides stages (draw the keypoint ids on it).
+Response:
+  "actions"        float32 [n, A], n = metadata "n_action_steps": the rows the controller
+                   executes of this chunk, unnormalised (the env's action units).
+  "server_timing"  {"infer_ms": float, "prev_total_ms": float (from the second response)}, as
+                   openpi's server: compute time of this chunk; the previous request's total.
+  "steering"       see Session.steering_state (session.py): episode, steered, stage, lambda, ...
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+from openpi_client import msgpack_numpy
+
+MAX_KEYPOINTS = 256
+MAX_PROMPT = 2000
+MAX_CONTAINER = 100_000  # elements of any one msgpack array / map (arrays travel as bytes)
+FLOAT_KINDS = "f"
+ARRAY_KINDS = "biuf"  # never "O" (object arrays from a buffer dereference raw pointers), "V", "c"
+
+
+class ProtocolError(ValueError):
+    """The client sent something this protocol does not accept (the message says what)."""
+
+
+@dataclass(frozen=True)
+class Request:
+    states: np.ndarray  # [m, S] float64, oldest first, last = current
+    flat: bool  # True: the client sent one state [S] (see the module doc)
+    prompt: str | None
+    reset: bool
+    seed: int | None
+    keypoint_xyz: np.ndarray | None  # [K, 3] float64 metres
+    keypoint_labels: list[str] | None
+    raw: dict  # the decoded observation (for grounding from images)
+
+
+def _safe_array(obj: dict) -> Any:
+    """msgpack-numpy's object hook, refusing dtypes and sizes that untrusted input must not set."""
+    if b"__ndarray__" in obj or b"__npgeneric__" in obj:
+        try:
+            dtype = np.dtype(obj[b"dtype"])
+        except Exception:
+            raise ProtocolError(f"bad array dtype {obj.get(b'dtype')!r}") from None
+        if dtype.kind not in ARRAY_KINDS or dtype.fields is not None:
+            raise ProtocolError(f"array dtype {dtype} is not accepted (bool, int or float only)")
+        if b"__ndarray__" in obj:
+            shape, data = obj.get(b"shape"), obj.get(b"data")
+            if not (isinstance(shape, list | tuple) and len(shape) <= 8
+                    and all(isinstance(n, int) and n >= 0 for n in shape)):
+                raise ProtocolError(f"bad array shape {shape!r}")
+            if not isinstance(data, bytes) or len(data) != math.prod(shape) * dtype.itemsize:
+                raise ProtocolError(f"array data does not match shape {tuple(shape)} of {dtype}")
+    return msgpack_numpy.unpack_array(obj)
+
+
+def decode(frame: bytes) -> dict:
+    """One binary frame -> the observation dict, or ProtocolError."""
+    try:
+        obj = msgpack.unpackb(frame, object_hook=_safe_array, max_array_len=MAX_CONTAINER,
+                              max_map_len=MAX_CONTAINER)
+    except ProtocolError:
+        raise
+    except Exception as e:
+        raise ProtocolError(f"not a msgpack-numpy message ({type(e).__name__}: "
+                            f"{str(e)[:200]})") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"an observation must be a dict, got {type(obj).__name__}")
+    return obj
+
+
+def encode(obj: dict) -> bytes:
+    return msgpack_numpy.packb(obj)
+
+
+def _floats(value: Any, name: str) -> np.ndarray:
+    if isinstance(value, list | tuple):
+        try:
+            value = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ProtocolError(f"{name} must be numbers") from None
+    if not isinstance(value, np.ndarray):
+        raise ProtocolError(f"{name} must be a float array, got {type(value).__name__}")
+    if value.dtype.kind not in FLOAT_KINDS:
+        raise ProtocolError(f"{name} must be a floating-point array, got dtype {value.dtype}")
+    if not np.isfinite(value).all():
+        raise ProtocolError(f"{name} has NaN or infinite values")
+    return value.astype(np.float64)
+
+
+def parse(obs: dict, obs_dim: int) -> Request:
+    """Validate one decoded observation (shapes, dtypes, types) -> Request, or ProtocolError."""
+    if "state" not in obs:
+        raise ProtocolError(f"the observation has no 'state' (keys: {sorted(map(str, obs))[:20]})")
+    states = _floats(obs["state"], "state")
+    flat = states.ndim == 1
+    states = states[None] if flat else states
+    if states.ndim != 2 or states.shape[1] != obs_dim or len(states) == 0:
+        raise ProtocolError(f"state must have shape [{obs_dim}] or [m, {obs_dim}], got "
+                            f"{tuple(np.shape(obs['state']))}")
+    prompt = obs.get("prompt")
+    if prompt is not None and not (isinstance(prompt, str) and 0 < len(prompt) <= MAX_PROMPT):
+        raise ProtocolError(f"prompt must be a non-empty str of at most {MAX_PROMPT} characters")
+    reset = obs.get("reset", False)
+    if not isinstance(reset, bool | np.bool_):
+        raise ProtocolError(f"reset must be a bool, got {type(reset).__name__}")
+    seed = obs.get("seed")
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) \
+                or not 0 <= int(seed) < 2 ** 63:
+            raise ProtocolError(f"seed must be an int in [0, 2**63), got {seed!r}")
+        seed = int(seed)
+    xyz, labels = None, None
+    if obs.get("keypoints") is not None:
+        kp = obs["keypoints"]
+        if not isinstance(kp, dict) or "xyz" not in kp:
+            raise ProtocolError("keypoints must be a dict {'xyz': [K, 3], 'labels': [K str]}")
+        xyz = _floats(kp["xyz"], "keypoints xyz")
+        if xyz.ndim != 2 or xyz.shape[1] != 3 or not 0 < len(xyz) <= MAX_KEYPOINTS:
+            raise ProtocolError(f"keypoints xyz must have shape [K, 3], 0 < K <= "
+                                f"{MAX_KEYPOINTS}, got {xyz.shape}")
+        labels = kp.get("labels")
+        if labels is not None:
+            if not (isinstance(labels, list) and len(labels) == len(xyz)
+                    and all(isinstance(s, str) and 0 < len(s) <= 200 for s in labels)):
+                raise ProtocolError(f"keypoint labels must be {len(xyz)} non-empty str")
+            if len(set(labels)) != len(labels):
+                raise ProtocolError(f"keypoint labels must be unique, got {labels}")
+    return Request(states, flat, prompt, bool(reset), seed, xyz, labels, obs)
