@@ -56,7 +56,7 @@ def _robot(args: argparse.Namespace) -> int:
         policy = connect(args.server)
         for i in range(args.episodes):
             rec = run_robot_episode(policy, args.suite, args.task, args.ood, args.seed + i,
-                                    args.max_steps, args.instruction)
+                                    args.max_steps, args.instruction, args.keypoints)
             rec.pop("actions")
             if not args.json:
                 ms = sorted(rec["infer_ms"])
@@ -114,5 +114,8 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
     rb.add_argument("--episodes", type=positive, default=1)
     rb.add_argument("--max-steps", type=positive, default=None)
     rb.add_argument("--instruction", default=None, help="replaces the layout's instruction")
+    rb.add_argument("--keypoints", choices=("state", "grounding"), default="state",
+                    help="send the simulator's keypoints, or the RGB-D views for the server to "
+                         "ground (tabletop)")
     rb.add_argument("--json", action="store_true")
     rb.set_defaults(func=_robot)

@@ -24,7 +24,13 @@ Observation (keys are str; other keys are ignored):
   "keypoints" {"xyz": float [K, 3] metres (world frame, K <= 256), "labels": [K str]}, the
               robot's keypoint table now, in a fixed order. Labels are required at an episode's
               start (they name the keypoints for reward synthesis) and, when sent later, must
-              equal the table's. Steered methods need it unless grounding fills it (keypoints.py).
+              equal the table's. Steered methods need it or "grounding".
+  "grounding" {"views": [{"rgb" uint8 [H, W, 3], "depth" float [H, W] metres (0 = missing),
+              "intrinsics" [3, 3], "cam_to_world" [4, 4] (OpenCV frame; grounding/camera.py),
+              "segmentation" int [H, W] ids (-1 background), "name"}, ... (<= 8)],
+              "labels": {id: object label}, "objects": [labels, in the table's order]}: the
+              server grounds the keypoints from these views (keypoints.py) at an episode's start
+              and re-grounds them every chunk, instead of "keypoints".
   "image"     uint8 [H, W, 3], optional: the view a VLM (`--vlm`) reads when it writes the
               episode's program and decides stages (draw the keypoint ids on it).
 Response:

@@ -25,6 +25,18 @@ def keypoint_field(source: StateKeypoints) -> dict[str, Any]:
                              for label in source.labels])}
 
 
+def grounding_payload(env: Any, cams: Any) -> dict[str, Any]:
+    """The observation's "grounding": the grounding cameras' calibrated RGB-D views now, with
+    segmentation ids, their object labels and the objects present (the table's order)."""
+    from vls.envs.tabletop import grounding as tg
+
+    views = [{"name": f.name, "rgb": f.rgb, "depth": f.depth, "intrinsics": f.intrinsics,
+              "cam_to_world": f.cam_to_world, "segmentation": f.segmentation}
+             for f in tg.frames(env, cams)]
+    return {"views": views, "labels": {str(k): v for k, v in tg.object_labels(env).items()},
+            "objects": tg.present(env)}
+
+
 def connect(server: str) -> Any:
     """The openpi-client policy for `ws://HOST:PORT` (raises if nothing answers there)."""
     from openpi_client.websocket_client_policy import WebsocketClientPolicy
@@ -40,11 +52,13 @@ def close(policy: Any) -> None:
 
 
 def run_robot_episode(policy: Any, suite_name: str, task: str, ood: str, seed: int,
-                      max_steps: int | None = None, instruction: str | None = None
-                      ) -> dict[str, Any]:
+                      max_steps: int | None = None, instruction: str | None = None,
+                      keypoints: str = "state") -> dict[str, Any]:
     """One episode through the server: {"task", "ood", "seed", "instruction", "success",
     "steps", "completed", "infer_ms" (server_timing per chunk), "stage_reached",
-    "program_error", "steering" (per-chunk steering states), "actions" [steps, A]}."""
+    "program_error", "steering" (per-chunk steering states), "actions" [steps, A]}.
+    `keypoints`: "state" sends the simulator's keypoint table; "grounding" sends the RGB-D views
+    (tabletop) and the server grounds them, as `vls eval --keypoints grounding` does in-process."""
     suite = get_suite(suite_name)
     if task not in suite.tasks:
         raise ValueError(f"unknown {suite_name} task {task!r}; known: {sorted(suite.tasks)}")
@@ -55,11 +69,23 @@ def run_robot_episode(policy: Any, suite_name: str, task: str, ood: str, seed: i
         raise ValueError(f"the server's policy takes {meta['obs_dim']} state values, the "
                          f"{suite_name} env gives {len(obs)}")
     instruction = instruction or info["instruction"]
-    source = StateKeypoints(env)
-    source.table()
+    if keypoints not in ("state", "grounding"):
+        raise ValueError(f"keypoints {keypoints!r}: use state or grounding")
+    if keypoints == "grounding" and suite_name != "tabletop":
+        raise ValueError("grounding views are sent from the tabletop suite")
+    cams = None
+    if keypoints == "grounding":
+        from vls.envs.tabletop.env import GROUNDING_CAMERAS
+
+        cams = env.cameras(GROUNDING_CAMERAS)
+        where = lambda: {"grounding": grounding_payload(env, cams)}  # noqa: E731
+    else:
+        source = StateKeypoints(env)
+        source.table()
+        where = lambda: {"keypoints": keypoint_field(source)}  # noqa: E731
     check = completion_checker(env)
     msg: dict[str, Any] = {"state": obs[None], "prompt": instruction, "reset": True,
-                           "seed": seed, "keypoints": keypoint_field(source)}
+                           "seed": seed, **where()}
     limit = max_steps or env.max_steps
     steps, success, completed, done = 0, False, set(), False
     infer_ms, states_log, actions = [], [], []
@@ -78,9 +104,10 @@ def run_robot_episode(policy: Any, suite_name: str, task: str, ood: str, seed: i
                 if success or truncated or steps >= limit:
                     done = True
                     break
-            msg = {"state": np.stack(observed), "prompt": instruction,
-                   "keypoints": keypoint_field(source)}
+            msg = {"state": np.stack(observed), "prompt": instruction, **where()}
     finally:
+        if cams is not None:
+            cams.close()
         env.close()
     reached = [s.get("next_stage", 0) for s in states_log if s.get("steered")]
     return {"task": task, "ood": ood, "seed": seed, "instruction": instruction,

@@ -22,7 +22,7 @@ from vls.rewards.compiler import CompileError
 from vls.rewards.program import compile_program
 from vls.rewards.sandbox import RewardProgramError
 from vls.serve.config import Engine
-from vls.serve.keypoints import MessageKeypoints, ground_keypoints
+from vls.serve.keypoints import MessageKeypoints, ServerGrounding, grounding_field
 from vls.serve.protocol import ProtocolError, Request
 from vls.serve.synthesis import image_png, synthesize_program
 from vls.training.runner import PolicyRunner
@@ -34,7 +34,7 @@ class Session:
         self.engine = engine
         self.runner: PolicyRunner | None = None
         self.instruction: str | None = None
-        self.source: MessageKeypoints | None = None
+        self.source: MessageKeypoints | ServerGrounding | None = None
         self.program_error: str | None = None
         self.episode = -1  # index of the current episode on this connection
         self.sent = 0  # rows of the last response (actions the robot may have executed since)
@@ -59,8 +59,6 @@ class Session:
             self._guard.release()
 
     def _keypoints(self, req: Request) -> tuple[list[str] | None, np.ndarray]:
-        if req.keypoint_xyz is None:
-            return ground_keypoints(req)
         return req.keypoint_labels, req.keypoint_xyz
 
     def _begin(self, req: Request) -> list[np.ndarray]:
@@ -69,8 +67,11 @@ class Session:
         steered, horizon = e.method.steered, e.ckpt.config.horizon
         if steered and req.prompt is None:
             raise ProtocolError("an episode's first observation needs 'prompt' (the instruction)")
-        source = None
-        if steered:  # everything is validated before the session changes
+        source: MessageKeypoints | ServerGrounding | None = None
+        if steered and req.keypoint_xyz is None:  # RGB-D views: grounded here
+            kinds = ("centre",) if e.vlm is None else ("centre", "surface")
+            source = ServerGrounding(*grounding_field(req.raw), kinds=kinds)
+        elif steered:  # everything is validated before the session changes
             labels, xyz = self._keypoints(req)
             if labels is None:
                 raise ProtocolError("an episode's first observation needs keypoint 'labels'")
@@ -113,7 +114,12 @@ class Session:
                                 f"{self.sent} actions (one row per executed action)")
         if "image" in req.raw:
             self.image = image_png(req.raw["image"])
-        if self.source is not None:
+        if isinstance(self.source, ServerGrounding):
+            frames, id_labels, _ = grounding_field(req.raw)
+            self.source.update(frames, id_labels)
+        elif self.source is not None:
+            if req.keypoint_xyz is None:
+                raise ProtocolError("this episode's keypoints come in 'keypoints'; send them")
             labels, xyz = self._keypoints(req)
             self.source.check(labels, xyz)
             self.source.update(xyz)
