@@ -4,7 +4,9 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
 # LeRobot's policy code for tests/policies/lerobot lives in a venv of its own (see pyproject's
-# `lerobot` extra): lerobot 0.4.4 needs --no-deps, which an extra cannot say.
+# `lerobot` extra): lerobot 0.4.4 needs --no-deps, which an extra cannot say. The `sim` extra
+# (metaworld, mujoco, h5py, scipy: about 15 s, 190 MB more) runs `vls eval --policy
+# lerobot:PATH` on the tabletop in tests/policies/lerobot/test_eval.py.
 LR_VENV ?= .venv-lerobot
 LR_STAMP = $(LR_VENV)/.installed
 
@@ -20,7 +22,7 @@ $(STAMP): pyproject.toml
 
 $(LR_STAMP): pyproject.toml
 	$(PYTHON) -m venv $(LR_VENV)
-	$(LR_VENV)/bin/python -m pip install --quiet -e '.[lerobot]'
+	$(LR_VENV)/bin/python -m pip install --quiet -e '.[lerobot,sim]'
 	$(LR_VENV)/bin/python -m pip install --quiet --no-deps lerobot==0.4.4
 	touch $(LR_STAMP)
 

@@ -46,7 +46,7 @@ class EpisodeSpec:
     ood: str
     seed: int
     method: str
-    policy: str  # checkpoint name or path
+    policy: str  # checkpoint name or path, or lerobot:PATH (lerobot_policy.py)
     instruction: str | None = None  # overrides the layout's instruction
     max_steps: int | None = None  # shorter episodes than the suite's limit (smoke tests)
     vlm: str = "offline"  # --vlm spec: who writes the programs and decides stages
@@ -62,9 +62,11 @@ def action_space(suite_name: str, ckpt: checkpoint.Checkpoint) -> DeltaEEF:
     """How the policy's normalised chunks move the hand in this suite (for reward decoding)."""
     suite = get_suite(suite_name)
     norm = ckpt.normalizer
-    return DeltaEEF(step_m=suite.step_m, gain=suite.eef_gain, bounds=suite.workspace,
-                    action_dim=ckpt.config.action_dim, gripper_index=ckpt.config.action_dim - 1,
-                    normalizer=Normalizer.from_min_max(norm.act_low, norm.act_high))
+    space = DeltaEEF(step_m=suite.step_m, gain=suite.eef_gain, bounds=suite.workspace,
+                     action_dim=ckpt.config.action_dim, gripper_index=ckpt.config.action_dim - 1,
+                     normalizer=Normalizer.from_min_max(norm.act_low, norm.act_high))
+    # a LeRobot DiffusionPolicy's chunk starts n_obs_steps - 1 steps back (lerobot_policy.py)
+    return ckpt.reward_space(space) if hasattr(ckpt, "reward_space") else space
 
 
 def target_program(program: RewardProgram, horizon: int) -> RewardProgram:
@@ -126,7 +128,15 @@ _CACHE: dict[str, checkpoint.Checkpoint] = {}
 DYNAMICS = {"tabletop": "tabletop-dynamics"}  # bundled dynamics models (DynaGuide baseline)
 
 
-def _load(policy: str) -> checkpoint.Checkpoint:
+def _load(policy: str, suite: str | None = None) -> checkpoint.Checkpoint:
+    """A vls checkpoint by name or path, or `lerobot:PATH` (checked against `suite`)."""
+    if policy.startswith("lerobot:"):
+        from vls.evaluation.lerobot_policy import load_lerobot
+
+        key = f"{policy}@{suite}"
+        if key not in _CACHE:
+            _CACHE[key] = load_lerobot(policy, suite)
+        return _CACHE[key]
     if policy not in _CACHE:
         _CACHE[policy] = checkpoint.load(policy)
     return _CACHE[policy]
@@ -139,7 +149,7 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     if spec.task not in suite.tasks:
         raise ValueError(f"unknown {spec.suite} task {spec.task!r}")
     method = get_method(spec.method)
-    ckpt = _load(spec.policy)
+    ckpt = _load(spec.policy, spec.suite)
     env = suite.make_env(spec.task, spec.ood)
     obs, info = env.reset(seed=spec.seed)
     instruction = spec.instruction or info["instruction"]

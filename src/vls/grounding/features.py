@@ -32,7 +32,7 @@ def _check(rgb: np.ndarray) -> torch.Tensor:
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise GroundingError(f"features need an [H, W, 3] uint8 image, got {rgb.shape} "
                              f"{rgb.dtype}")
-    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
+    return torch.from_numpy(np.array(rgb)).permute(2, 0, 1)[None].float() / 255.0  # a copy
 
 
 class ColorFeatures:

@@ -1,23 +1,27 @@
 """`vls serve`: a steered policy behind openpi's websocket protocol (protocol.py says the fields),
-one controller per connection; `vls robot`: a simulated robot as its client."""
+one controller per connection; `vls robot`: a simulated robot as its client.
 
-from vls.serve.config import Engine, ServeConfig
-from vls.serve.protocol import ProtocolError, Request, decode, encode, parse
-from vls.serve.server import BackgroundServer, PolicyServer
-from vls.serve.session import Session
-from vls.serve.synthesis import ServeConfigError, synthesize_program
+Names are imported on first use, so that `vls --help` and the other commands work where the
+`serve` extra (websockets, msgpack, openpi-client) is not installed.
+"""
 
-__all__ = [
-    "BackgroundServer",
-    "Engine",
-    "PolicyServer",
-    "ProtocolError",
-    "Request",
-    "ServeConfig",
-    "ServeConfigError",
-    "Session",
-    "decode",
-    "encode",
-    "parse",
-    "synthesize_program",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_WHERE = {
+    "Engine": "config", "ServeConfig": "config",
+    "ProtocolError": "protocol", "Request": "protocol", "decode": "protocol",
+    "encode": "protocol", "parse": "protocol",
+    "BackgroundServer": "server", "PolicyServer": "server",
+    "Session": "session",
+    "ServeConfigError": "synthesis", "synthesize_program": "synthesis",
+}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module 'vls.serve' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"vls.serve.{_WHERE[name]}"), name)
