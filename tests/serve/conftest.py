@@ -16,9 +16,9 @@ _REFS: dict[tuple, dict] = {}
 
 
 def reference(task: str, ood: str, seed: int, max_steps: int,
-              instruction: str | None = None) -> dict:
+              instruction: str | None = None, keypoints: str = "state") -> dict:
     """run_episode's record plus "actions" [steps, 4], the actions it executed (cached)."""
-    key = (task, ood, seed, max_steps, instruction)
+    key = (task, ood, seed, max_steps, instruction, keypoints)
     if key not in _REFS:
         actions = []
         step = TabletopEnv.step
@@ -31,8 +31,8 @@ def reference(task: str, ood: str, seed: int, max_steps: int,
         mp.setattr(TabletopEnv, "step", record)
         try:
             rec = run_episode(EpisodeSpec("tabletop", task, ood, seed, METHOD, POLICY,
-                                          instruction=instruction, max_steps=max_steps),
-                              trace=True)
+                                          instruction=instruction, max_steps=max_steps,
+                                          keypoints=keypoints), trace=True)
         finally:
             mp.undo()
         rec["actions"] = np.stack(actions)

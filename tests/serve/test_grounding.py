@@ -6,29 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.serve.conftest import METHOD, POLICY
+from tests.serve.conftest import reference
 from vls.envs.tabletop.env import TabletopEnv
-from vls.evaluation.episode import EpisodeSpec, run_episode
 from vls.serve import ProtocolError, Session, parse
 from vls.serve.robot import close, connect, grounding_payload, run_robot_episode
 
 
 def test_grounded_episode_through_the_server_equals_in_process(server):
     _, port = server
-    actions = []
-    step = TabletopEnv.step
-
-    def record(self, action):
-        actions.append(np.array(action))
-        return step(self, action)
-
-    mp = pytest.MonkeyPatch()
-    mp.setattr(TabletopEnv, "step", record)
-    try:
-        ref = run_episode(EpisodeSpec("tabletop", "push-red-left", "position", 4, METHOD, POLICY,
-                                      max_steps=24, keypoints="grounding"), trace=True)
-    finally:
-        mp.undo()
+    ref = reference("push-red-left", "position", 4, 24, keypoints="grounding")
     policy = connect(f"ws://127.0.0.1:{port}")
     try:
         rec = run_robot_episode(policy, "tabletop", "push-red-left", "position", 4,
@@ -36,7 +22,7 @@ def test_grounded_episode_through_the_server_equals_in_process(server):
     finally:
         close(policy)
     assert rec["steps"] == ref["steps"] and rec["program_error"] is None
-    np.testing.assert_array_equal(rec["actions"], np.stack(actions))
+    np.testing.assert_array_equal(rec["actions"], ref["actions"])
     assert [s["reward"] for s in rec["steering"]] == [r["reward"] for r in ref["trace"]]
 
 

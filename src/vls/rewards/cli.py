@@ -53,15 +53,22 @@ def check_file(path: str, horizon: int = 16) -> tuple[bool, str]:
         return False, f"{path}: invalid: {type(e).__name__}: {e}"
 
 
+def read_keypoints(path: str) -> list:
+    """A keypoint table file: a JSON list, or an object with "keypoints" (as `vls ground`
+    writes); RewardProgramError naming what is wrong."""
+    try:
+        data = json.loads(_read(path))
+    except json.JSONDecodeError as e:
+        raise RewardProgramError(f"{path}: not valid JSON: {e.msg}") from None
+    if isinstance(data, dict) and "keypoints" in data:
+        data = data["keypoints"]
+    return parse_keypoints(data)
+
+
 def compile_to_json(instruction: str, keypoints_path: str, horizon: int = 16) -> tuple[bool, str]:
     try:
-        try:
-            data = json.loads(_read(keypoints_path))
-        except json.JSONDecodeError as e:
-            raise RewardProgramError(f"{keypoints_path}: not valid JSON: {e.msg}") from None
-        if isinstance(data, dict) and "keypoints" in data:
-            data = data["keypoints"]
-        program = compile_instruction(instruction, parse_keypoints(data), horizon=horizon)
+        program = compile_instruction(instruction, read_keypoints(keypoints_path),
+                                      horizon=horizon)
         return True, program.to_json()
     except RewardProgramError as e:
         return False, f"error: {e}"

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import json
 
-from vls.rewards.cli import _read
-from vls.rewards.program import parse_keypoints
+from vls.rewards.cli import read_keypoints
 from vls.rewards.sandbox import RewardProgramError
 from vls.vlm.base import VLMError
 from vls.vlm.images import PNG_SIGNATURE
@@ -38,13 +37,7 @@ def synthesize_to_json(instruction: str, keypoints_path: str, image_path: str | 
                        vlm: str = "offline", cache: str | None = None, horizon: int = 16,
                        timeout_s: float = 60.0) -> tuple[bool, str, str]:
     try:
-        try:
-            data = json.loads(_read(keypoints_path))
-        except json.JSONDecodeError as e:
-            raise RewardProgramError(f"{keypoints_path}: not valid JSON: {e.msg}") from None
-        if isinstance(data, dict) and "keypoints" in data:
-            data = data["keypoints"]
-        keypoints = parse_keypoints(data)
+        keypoints = read_keypoints(keypoints_path)
         image = _image(image_path)
         backend = make_backend(vlm, cache_dir=cache, timeout_s=timeout_s)
         program, log = synthesize_program(instruction, keypoints, backend, image, horizon)
