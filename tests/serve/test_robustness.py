@@ -111,7 +111,8 @@ def test_slow_and_silent_clients_do_not_hold_up_others(server):
 
 
 def test_idle_and_surplus_connections_are_refused_or_closed(engine):
-    config = dataclasses.replace(engine.config, idle_timeout_s=0.5, max_clients=1,
+    # idle timeout long enough that the surplus client's refusal comes first on a loaded machine
+    config = dataclasses.replace(engine.config, idle_timeout_s=4.0, max_clients=1,
                                  max_message_bytes=4096)
     srv = PolicyServer(dataclasses.replace(engine, config=config))
     with BackgroundServer(srv) as port:
@@ -123,7 +124,7 @@ def test_idle_and_surplus_connections_are_refused_or_closed(engine):
                 ws_connect(f"ws://127.0.0.1:{port}", open_timeout=10)
             assert refused.value.response.status_code == 503
             with pytest.raises(ConnectionClosed) as closed:
-                first.recv(timeout=10)
+                first.recv(timeout=30)
             assert closed.value.rcvd.code == 1000 and closed.value.rcvd.reason == "idle timeout"
         with ws_connect(f"ws://127.0.0.1:{port}", open_timeout=10) as big:
             big.recv()
