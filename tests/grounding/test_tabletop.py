@@ -75,15 +75,20 @@ def test_grounded_source_matches_state_and_follows_a_moved_cube():
         cams.close()
 
 
-def test_annotated_image_marks_the_keypoints():
+def front_view(seed: int = 0):
+    """`(env, its front camera's frame)` of a lift-red layout."""
     env = TabletopEnv("lift-red")
-    env.reset(seed=0)
+    env.reset(seed=seed)
     cams = env.cameras(("front",))
     try:
-        frame = tg.frames(env, cams)[0]
-        result = make_grounder(env).ground([frame], ["red cube"])
+        return env, tg.frames(env, cams)[0]
     finally:
         cams.close()
+
+
+def test_annotated_image_marks_the_keypoints():
+    env, frame = front_view()
+    result = make_grounder(env).ground([frame], ["red cube"])
     img = annotate(frame, result.keypoints, scale=2)
     assert img.shape == (2 * frame.shape[0], 2 * frame.shape[1], 3)
     u, v = (frame.project(np.array([result.keypoints[0].xyz]))[0] + 0.5) * 2
@@ -93,13 +98,7 @@ def test_annotated_image_marks_the_keypoints():
 
 
 def test_bad_masks_and_missing_segmentation_are_clear_errors():
-    env = TabletopEnv("lift-red")
-    env.reset(seed=0)
-    cams = env.cameras(("front",))
-    try:
-        frame = tg.frames(env, cams)[0]
-    finally:
-        cams.close()
+    env, frame = front_view()
     grounder = make_grounder(env)
     with pytest.raises(GroundingError, match="no object"):
         grounder.ground([frame], ["no such thing"])  # every mask empty

@@ -34,9 +34,6 @@ class Grounding:
     ms: float  # wall time of the whole call
     missing: list[str] = field(default_factory=list)  # asked-for labels that got no keypoint
 
-    def table(self, kinds: tuple[str, ...] = ("centre", "surface")) -> list[Keypoint]:
-        return to_table(self.keypoints, kinds)
-
 
 def to_table(keypoints: list[GroundedKeypoint], kinds: tuple[str, ...] = ("centre", "surface")
              ) -> list[Keypoint]:

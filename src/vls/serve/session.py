@@ -58,9 +58,6 @@ class Session:
         finally:
             self._guard.release()
 
-    def _keypoints(self, req: Request) -> tuple[list[str] | None, np.ndarray]:
-        return req.keypoint_labels, req.keypoint_xyz
-
     def _begin(self, req: Request) -> list[np.ndarray]:
         """A new episode whose first state is the request's last row (as run_episode)."""
         e = self.engine
@@ -72,7 +69,7 @@ class Session:
             kinds = ("centre",) if e.vlm is None else ("centre", "surface")
             source = ServerGrounding(*grounding_field(req.raw), kinds=kinds)
         elif steered:  # everything is validated before the session changes
-            labels, xyz = self._keypoints(req)
+            labels, xyz = req.keypoint_labels, req.keypoint_xyz
             if labels is None:
                 raise ProtocolError("an episode's first observation needs keypoint 'labels'")
             source = MessageKeypoints(labels, xyz)
@@ -120,7 +117,7 @@ class Session:
         elif self.source is not None:
             if req.keypoint_xyz is None:
                 raise ProtocolError("this episode's keypoints come in 'keypoints'; send them")
-            labels, xyz = self._keypoints(req)
+            labels, xyz = req.keypoint_labels, req.keypoint_xyz
             self.source.check(labels, xyz)
             self.source.update(xyz)
         if req.flat:  # all of the last response executed; the history restarts here

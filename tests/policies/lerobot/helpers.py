@@ -13,7 +13,7 @@ import torch
 
 try:
     import vls.policies.lerobot as vlr
-    import vls.steering.lerobot as vsl  # noqa: F401 (the tests take it from here)
+    import vls.steering.lerobot as vsl
 except ImportError as e:
     if type(e).__name__ != "LeRobotUnavailable":
         raise
@@ -21,7 +21,8 @@ except ImportError as e:
 
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-__all__ = ["ACTION_STATS", "diffusion_policy", "smolvla_policy", "tiny_vlm", "vlr"]
+__all__ = ["ACTION_STATS", "diffusion_policy", "mean_final_reward", "smolvla_policy", "tiny_vlm",
+           "vlr", "vsl"]
 
 # real action units far from the normalised [-1, 1]: the reward tests see the difference
 ACTION_STATS = {"min": torch.tensor([-2.0, 0.0, 5.0]), "max": torch.tensor([2.0, 1.0, 6.0]),
@@ -121,3 +122,17 @@ def smolvla_observation(seed: int, batch: int = 1) -> dict:
     return {"observation.state": torch.randn(batch, 4, generator=g),
             "observation.images.top": torch.rand(batch, 3, 32, 32, generator=g),
             "task": ["pick up the red cube"] * batch}
+
+
+def mean_final_reward(policy, pre, post, config, reward, observation, seeds=range(3), eta=0.0):
+    """Mean reward of the final particles over `seeds`, steering attached with `config`;
+    `observation(seed)` builds each episode's raw observation."""
+    steering = vsl.attach(policy, reward, config, postprocessor=post, eta=eta)
+    rewards = []
+    with steering:
+        for s in seeds:
+            policy.reset()
+            torch.manual_seed(s)
+            policy.select_action(pre(observation(s)))
+            rewards.append(steering.last_results[0].rewards.mean())
+    return torch.stack(rewards).mean().item()

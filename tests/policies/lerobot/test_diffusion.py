@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from tests.policies.lerobot import helpers
 from tests.policies.lerobot.helpers import diffusion_observation, diffusion_policy, vlr, vsl
 from vls.policies.base import DenoisingPolicy, PolicyError
 from vls.steering import preset
@@ -66,16 +67,9 @@ def test_the_reward_sees_real_units_from_the_current_step():
     assert ((final >= lo - 1e-5) & (final <= hi + 1e-5)).all()  # clipped x0 -> the stats' range
 
 
-def mean_final_reward(policy, pre, post, config, seeds=range(3), eta=0.0):
-    steering = vsl.attach(policy, reach, config, postprocessor=post, eta=eta)
-    rewards = []
-    with steering:
-        for s in seeds:
-            policy.reset()
-            torch.manual_seed(s)
-            policy.select_action(pre(diffusion_observation(s)))
-            rewards.append(steering.last_results[0].rewards.mean())
-    return torch.stack(rewards).mean().item()
+def mean_final_reward(policy, pre, post, config, eta=0.0):
+    return helpers.mean_final_reward(policy, pre, post, config, reach, diffusion_observation,
+                                     eta=eta)
 
 
 @pytest.mark.parametrize("scheduler", ["DDIM", "DDPM"])

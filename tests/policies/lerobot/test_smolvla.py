@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from tests.policies.lerobot import helpers
 from tests.policies.lerobot.helpers import smolvla_observation, smolvla_policy, tiny_vlm, vlr, vsl
 from vls.policies.base import DenoisingPolicy, PolicyError
 from vls.steering import preset
@@ -80,16 +81,8 @@ def test_the_prefix_is_computed_once_and_shared_by_the_particles(smolvla):
     assert all(c == (8, 8, 0, 0) for c in calls)  # batch-1 prefix and KV cache as views
 
 
-def mean_final_reward(policy, pre, post, config, seeds=range(3), eta=0.0):
-    steering = vsl.attach(policy, reach, config, postprocessor=post, eta=eta)
-    rewards = []
-    with steering:
-        for s in seeds:
-            policy.reset()
-            torch.manual_seed(s)
-            policy.select_action(pre(smolvla_observation(s)))
-            rewards.append(steering.last_results[0].rewards.mean())
-    return torch.stack(rewards).mean().item()
+def mean_final_reward(policy, pre, post, config, eta=0.0):
+    return helpers.mean_final_reward(policy, pre, post, config, reach, smolvla_observation, eta=eta)
 
 
 def test_guidance_raises_the_reward(smolvla):
