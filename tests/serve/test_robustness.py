@@ -74,21 +74,24 @@ def test_malformed_frames_close_only_their_connection(server, frame, code, messa
     _still_correct(port)
 
 
-def test_clients_that_leave_mid_episode_are_cleaned_up(server):
-    srv, port = server
-    base = srv.clients
-    policy = connect(f"ws://127.0.0.1:{port}")
-    run_robot_episode(policy, "tabletop", "lift-red", "none", 0, max_steps=8)
-    close(policy)  # after one chunk
-    with ws_connect(f"ws://127.0.0.1:{port}") as ws:  # sends a request, leaves without reading
-        ws.recv()
-        ws.send(encode({"state": np.zeros(41), "prompt": "pick up the red block",
-                        "keypoints": {"labels": ["a"], "xyz": np.zeros((1, 3))}}))
-    _eventually(lambda: srv.clients == base)
-    served = srv.served
-    _still_correct(port)
-    _eventually(lambda: srv.served == served + 2)
-    _eventually(lambda: srv.clients == base)
+def test_clients_that_leave_mid_episode_are_cleaned_up(engine):
+    # a server of its own: the shared one's count also moves when an earlier test's client is
+    # garbage-collected, which made this test flaky
+    srv = PolicyServer(engine)
+    with BackgroundServer(srv) as port:
+        base = srv.clients
+        policy = connect(f"ws://127.0.0.1:{port}")
+        run_robot_episode(policy, "tabletop", "lift-red", "none", 0, max_steps=8)
+        close(policy)  # after one chunk
+        with ws_connect(f"ws://127.0.0.1:{port}") as ws:  # sends a request, leaves unread
+            ws.recv()
+            ws.send(encode({"state": np.zeros(41), "prompt": "pick up the red block",
+                            "keypoints": {"labels": ["a"], "xyz": np.zeros((1, 3))}}))
+        _eventually(lambda: srv.clients == base)
+        served = srv.served
+        _still_correct(port)
+        _eventually(lambda: srv.served == served + 2)
+        _eventually(lambda: srv.clients == base)
 
 
 def test_slow_and_silent_clients_do_not_hold_up_others(server):
