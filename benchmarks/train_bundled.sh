@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The recipe for the bundled base policies in src/vls/checkpoints/ (issue 5).
 # Demonstrations: scripted experts with Gaussian action noise 0.1, seeds 0..N-1.
-# Usage: bash benchmarks/train_bundled.sh [WORK_DIR]   (about 30 minutes on 2 CPU cores)
+# Usage: bash benchmarks/train_bundled.sh [WORK_DIR]   (about 1.5 hours on 2 CPU cores)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VLS=.venv/bin/vls
@@ -17,28 +17,33 @@ bundle() {  # copy a finished run without its optimizer state
 }
 
 for task in $MW_TASKS; do
-  episodes=50; steps=1500; hold=0
-  if [ "$task" = push ]; then episodes=100; steps=3000; fi  # 50 / 1500 gave 11/20 in distribution
+  episodes=50; steps=1500; hold=0; extra=()
+  # push: 50 / 1500 gave 11/20 in distribution, 100 / 3000 14/20; 200 demonstrations and an MLP
+  # on the observation before FiLM (the grasp needs the hand-puck offset, which one linear FiLM
+  # layer per block reads poorly)
+  if [ "$task" = push ]; then episodes=200; steps=3000; extra=(--obs-hidden 256,128); fi
   if [ "$task" = reach ]; then hold=20; fi  # without: 15/20, the policy drifted off the goal
   $VLS collect --suite metaworld --tasks "$task" --episodes "$episodes" --seed 0 --noise 0.1 \
     --hold "$hold" --out "$WORK/demos-metaworld-$task" --json
   $VLS train --data "$WORK/demos-metaworld-$task" --policy diffusion --preset small \
-    --steps "$steps" --seed 0 --ema-power 0 --out "$WORK/metaworld-$task-diffusion" \
+    --steps "$steps" --seed 0 --ema-power 0 "${extra[@]}" --out "$WORK/metaworld-$task-diffusion" \
     --json > /dev/null  # trained before weight averaging existed; with EMA: push 11/20, reach 15/20
   bundle "$WORK/metaworld-$task-diffusion" "metaworld-$task-diffusion"
 done
 
-$VLS collect --suite tabletop --tasks all --episodes 30 --seed 0 --noise 0.1 \
+$VLS collect --suite tabletop --tasks all --episodes 120 --seed 0 --noise 0.1 \
   --out "$WORK/demos-tabletop" --json
-# diffusion: 16000 steps with weight averaging (about 25 min alone on 2 cores); flow: the first
-# 3000-step run, without weight averaging (not yet retrained)
-$VLS train --data "$WORK/demos-tabletop" --policy diffusion --preset small --steps 16000 \
-  --seed 0 --out "$WORK/tabletop-play-diffusion" --json > /dev/null
-bundle "$WORK/tabletop-play-diffusion" tabletop-play-diffusion
-$VLS train --data "$WORK/demos-tabletop" --policy flow --preset small --steps 3000 --ema-power 0 \
-  --seed 0 --out "$WORK/tabletop-play-flow" --json > /dev/null
-bundle "$WORK/tabletop-play-flow" tabletop-play-flow
+# 120 demonstrations per task and an MLP on the observation before FiLM: with 30 and FiLM on the
+# raw state the diffusion play policy completed a task in 60 % of episodes after 16000 steps;
+# with the MLP and 60 per task 76 % (8000 steps); 120 per task and 12000 steps 82 %.
+# About 30 minutes each on one core (the two ran side by side).
+for kind in diffusion flow; do
+  $VLS train --data "$WORK/demos-tabletop" --policy "$kind" --preset small --steps 12000 \
+    --obs-hidden 256,128 --seed 0 --out "$WORK/tabletop-play-$kind" --json > /dev/null
+  bundle "$WORK/tabletop-play-$kind" "tabletop-play-$kind"
+done
 
-# The DynaGuide baseline's dynamics model, on the same play demonstrations (25 s)
+# The DynaGuide baseline's dynamics model (25 s). The bundled one was trained on the first 30
+# demonstrations per task (seeds 0..29, the same episodes as the first 30 collected above).
 $VLS_PY -c "from vls.evaluation.dynaguide import train_dynamics; \
 train_dynamics('$WORK/demos-tabletop', '$DEST/tabletop-dynamics', steps=3000, progress=False)"

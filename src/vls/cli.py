@@ -56,6 +56,9 @@ def _train(args: argparse.Namespace) -> int:
             overrides["steps"] = args.steps
         if args.ema_power is not None:
             overrides["ema_power"] = args.ema_power
+        for key in ("horizon", "n_obs", "n_action_steps", "channels", "obs_hidden"):
+            if getattr(args, key) is not None:
+                overrides[key] = getattr(args, key)
         cfg = preset(args.preset, **overrides)
         summary = train(cfg, args.data, args.out, progress=not args.json and sys.stderr.isatty())
     except (TrainConfigError, ValueError, FileNotFoundError, OSError) as e:
@@ -264,6 +267,14 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=_non_negative, default=0)
     tr.add_argument("--ema-power", type=float, default=None,
                     help="EMA warm-up power of the saved weights (default 0.75; 0 = no EMA)")
+    tr.add_argument("--horizon", type=_positive, default=None, help="action chunk length T")
+    tr.add_argument("--n-obs", type=_positive, default=None, help="observation history length")
+    tr.add_argument("--n-action-steps", type=_positive, default=None,
+                    help="actions executed per chunk (<= horizon)")
+    tr.add_argument("--channels", type=_channels, default=None,
+                    help="U-Net widths, comma-separated (e.g. 64,128)")
+    tr.add_argument("--obs-hidden", type=_channels, default=None,
+                    help="MLP widths on the observation before FiLM (e.g. 256,128)")
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=_train)
 
@@ -297,6 +308,14 @@ def _positive(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
     return value
+
+
+def _channels(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(_positive(t) for t in text.split(","))
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"channels must be comma-separated integers, got {text!r}") from None
 
 
 def _non_negative(text: str) -> int:

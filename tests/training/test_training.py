@@ -175,10 +175,14 @@ def test_config_validation():
 def test_cli_train_and_rollout(demos, tmp_path):
     run = subprocess.run([sys.executable, "-m", "vls.cli", "train", "--data", str(demos),
                           "--policy", "flow", "--preset", "tiny", "--steps", "60", "--out",
-                          str(tmp_path / "ck"), "--json"], capture_output=True, text=True,
-                         timeout=300)
+                          str(tmp_path / "ck"), "--horizon", "12", "--n-obs", "3",
+                          "--n-action-steps", "6", "--channels", "16,24", "--obs-hidden", "32,8",
+                          "--json"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["step"] == 60
+    cfg = checkpoint.load(tmp_path / "ck").config
+    assert (cfg.horizon, cfg.n_obs, cfg.n_action_steps, cfg.channels, cfg.obs_hidden) == \
+        (12, 3, 6, (16, 24), (32, 8))
     run = subprocess.run([sys.executable, "-m", "vls.cli", "rollout", "--suite", "metaworld",
                           "--tasks", "reach", "--policy", str(tmp_path / "ck"), "--episodes",
                           "2", "--json"], capture_output=True, text=True, timeout=300)
@@ -190,6 +194,27 @@ def test_cli_train_and_rollout(demos, tmp_path):
                           "--tasks", "reach", "--policy", str(tmp_path), "--episodes", "1"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 1 and "not a vls policy checkpoint" in bad.stderr
+
+
+def test_observation_mlp_is_built_saved_and_used(demos, tmp_path):
+    cfg = preset("tiny", steps=20, val_every=10, save_every=10, obs_hidden=(32, 8), n_obs=3)
+    train(cfg, demos, tmp_path / "ck", progress=False)
+    ck = checkpoint.load(tmp_path / "ck")
+    weights = ck.network.state_dict()
+    assert weights["obs_mlp.0.weight"].shape == (32, 3 * ck.config.obs_dim)
+    assert weights["obs_mlp.2.weight"].shape == (8, 32)
+    # the FiLM layers read the MLP's 8 features, not the 3 * obs_dim raw ones
+    assert weights["mid.film.1.weight"].shape[1] == ck.config.emb_dim + 8
+    x, t = torch.randn(2, ck.config.horizon, ck.config.action_dim), torch.tensor([3.0, 7.0])
+    cond = torch.randn(2, 3 * ck.config.obs_dim)
+    with torch.no_grad():
+        before = ck.network(x, t, cond)
+        ck.network.obs_mlp[2].weight.mul_(0.0)
+        ck.network.obs_mlp[2].bias.mul_(0.0)
+        assert not torch.allclose(before, ck.network(x, t, cond))  # the condition flows through it
+        assert torch.allclose(ck.network(x, t, cond), ck.network(x, t, -cond))  # and only it
+    with pytest.raises(TrainConfigError, match="obs_hidden"):
+        preset("tiny", obs_hidden=(0,))
 
 
 @pytest.mark.parametrize("name", checkpoint.bundled_names() or ["(none bundled)"])

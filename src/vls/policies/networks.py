@@ -48,19 +48,29 @@ class TemporalConvDenoiser(nn.Module):
 
     `time` is the scheduler's integer timestep (diffusion) or flow time t in [0, 1]; it is
     multiplied by `time_scale` before the sinusoidal embedding (use 1000 for flow times).
-    `cond_dim = 0` makes the network unconditional (`encode` returns None).
+    `cond_dim = 0` makes the network unconditional (`encode` returns None). `obs_hidden` widths
+    put an MLP (Linear, Mish, ..., Linear) on the condition before FiLM; empty: the condition goes
+    to FiLM as it is, as in Chi et al.'s low-dimensional policies (one Mish + Linear per block,
+    too weak to find which object is near the gripper among many).
     `encode(observation [C] | [1, C]) -> [1, C]`: the identity on a state vector, for now; image
     encoders plug in here.
     """
 
     def __init__(self, action_dim: int, cond_dim: int = 0, channels: tuple[int, ...] = (64, 128),
-                 emb_dim: int = 64, time_scale: float = 1.0, kernel: int = 5) -> None:
+                 emb_dim: int = 64, time_scale: float = 1.0, kernel: int = 5,
+                 obs_hidden: tuple[int, ...] = ()) -> None:
         super().__init__()
         self.action_dim, self.cond_dim, self.time_scale = action_dim, cond_dim, time_scale
         self.emb_dim = emb_dim
         self.time_mlp = nn.Sequential(nn.Linear(emb_dim, 2 * emb_dim), nn.Mish(),
                                       nn.Linear(2 * emb_dim, emb_dim))
-        film_dim = emb_dim + cond_dim
+        self.obs_mlp: nn.Module = nn.Identity()
+        if cond_dim and obs_hidden:
+            layers: list[nn.Module] = []
+            for a, b in itertools.pairwise((cond_dim, *obs_hidden)):
+                layers += [nn.Linear(a, b), nn.Mish()]
+            self.obs_mlp = nn.Sequential(*layers[:-1])  # no activation after the last layer
+        film_dim = emb_dim + (obs_hidden[-1] if cond_dim and obs_hidden else cond_dim)
         widths = [action_dim, *channels]
         self.down = nn.ModuleList(FiLMResBlock(a, b, film_dim, kernel)
                                   for a, b in itertools.pairwise(widths))
@@ -83,7 +93,7 @@ class TemporalConvDenoiser(nn.Module):
         if self.cond_dim:
             if condition is None:
                 raise ValueError("this network is conditional: pass the encoded observation")
-            emb = torch.cat([emb, condition.to(emb.dtype)], dim=-1)
+            emb = torch.cat([emb, self.obs_mlp(condition.to(emb.dtype))], dim=-1)
         h = x.transpose(1, 2)  # [B, D, T]
         skips = []
         for block in self.down:

@@ -30,6 +30,7 @@ class TrainConfig:
     channels: tuple[int, ...] = (64, 128)
     emb_dim: int = 64
     kernel: int = 5
+    obs_hidden: tuple[int, ...] = ()  # MLP widths on the observation before FiLM; () = none
     num_train_timesteps: int = 100  # diffusion
     sampler: str = "ddim"  # diffusion sampling: "ddim" | "ddpm"
     num_steps: int = 10  # denoising steps when sampling
@@ -70,6 +71,8 @@ class TrainConfig:
              "ema_power must be >= 0 and ema_max_decay in [0, 1)")
         need(len(self.channels) >= 1 and all(c % 8 == 0 for c in self.channels),
              "channels must be multiples of 8 (GroupNorm)")
+        need(all(isinstance(h, int) and h >= 1 for h in self.obs_hidden),
+             "obs_hidden must be positive integers")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
