@@ -22,9 +22,9 @@ TRACE_KEYS = ("chunk", "stage", "stage_name", "reward", "lambda", "next_stage", 
 
 def test_an_episode_through_the_server_is_the_in_process_episode(server):
     _, port = server
-    ref = reference("lift-red", "none", 0, 40)
+    ref = reference("lift-red", "none", 2, 40)
     policy = connect(f"ws://127.0.0.1:{port}")
-    got = run_robot_episode(policy, "tabletop", "lift-red", "none", 0, max_steps=40)
+    got = run_robot_episode(policy, "tabletop", "lift-red", "none", 2, max_steps=40)
     close(policy)
     assert got["steps"] == ref["steps"] == 40 and got["success"] == ref["success"]
     assert np.array_equal(got["actions"], ref["actions"])
