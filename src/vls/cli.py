@@ -271,9 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--n-obs", type=_positive, default=None, help="observation history length")
     tr.add_argument("--n-action-steps", type=_positive, default=None,
                     help="actions executed per chunk (<= horizon)")
-    tr.add_argument("--channels", type=_channels, default=None,
+    tr.add_argument("--channels", type=_widths, default=None,
                     help="U-Net widths, comma-separated (e.g. 64,128)")
-    tr.add_argument("--obs-hidden", type=_channels, default=None,
+    tr.add_argument("--obs-hidden", type=_widths, default=None,
                     help="MLP widths on the observation before FiLM (e.g. 256,128)")
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=_train)
@@ -310,12 +310,13 @@ def _positive(text: str) -> int:
     return value
 
 
-def _channels(text: str) -> tuple[int, ...]:
+def _widths(text: str) -> tuple[int, ...]:
+    """Layer widths for --channels and --obs-hidden: "64,128" -> (64, 128)."""
     try:
         return tuple(_positive(t) for t in text.split(","))
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(
-            f"channels must be comma-separated integers, got {text!r}") from None
+            f"expected comma-separated integers >= 1, got {text!r}") from None
 
 
 def _non_negative(text: str) -> int:
