@@ -50,7 +50,7 @@ import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor
@@ -58,6 +58,9 @@ from torch import Tensor
 from vls.rewards.decoding import DeltaEEF, Trajectory
 from vls.training.checkpoint import CheckpointError
 from vls.training.config import TrainConfig
+
+if TYPE_CHECKING:  # vls.policies.lerobot imports lerobot, which .venv does not have
+    from vls.policies.lerobot.diffusion import LeRobotUnet
 
 PREFIX = "lerobot:"
 STATE, ENV, ACTION = "observation.state", "observation.environment_state", "action"
@@ -111,20 +114,6 @@ class LeRobotNormalizer:
             return self.postprocessor(chunk[..., self.first_step:, :])
 
 
-class LeRobotDenoiser:
-    """LeRobot's DiffusionPolicy unet as a vls `DenoiserNetwork` (condition = its global_cond)."""
-
-    def __init__(self, model: Any) -> None:
-        self.model = model
-
-    def encode(self, batch: Any) -> Tensor:
-        return self.model._prepare_global_conditioning(batch)
-
-    def __call__(self, x: Tensor, time: Tensor, condition: Tensor | None) -> Tensor:
-        # vls passes the integer timestep as a float; LeRobot passes it as long
-        return self.model.unet(x, time.long(), global_cond=condition)
-
-
 @dataclass(frozen=True)
 class FromStep:
     """A reward decoding over a chunk whose first `first_step` steps are in the past."""
@@ -154,7 +143,7 @@ class LeRobotCheckpoint:
 
     config: TrainConfig
     normalizer: LeRobotNormalizer
-    network: LeRobotDenoiser
+    network: LeRobotUnet
     lerobot_policy: Any
     preprocessor: Any
     postprocessor: Any
@@ -309,4 +298,6 @@ def load_lerobot(path: str, suite: str | None) -> LeRobotCheckpoint:
                                  "n_obs_steps + 1")
     robot = int(cfg.input_features[STATE].shape[0])
     norm = LeRobotNormalizer(pre, post, config.n_obs - 1, action_dim, robot, state_dim - robot)
-    return LeRobotCheckpoint(config, norm, LeRobotDenoiser(model), policy, pre, post, path)
+    from vls.policies.lerobot.diffusion import LeRobotUnet
+
+    return LeRobotCheckpoint(config, norm, LeRobotUnet(model), policy, pre, post, path)

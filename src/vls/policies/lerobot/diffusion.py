@@ -39,8 +39,8 @@ def diffusion_model(policy: Any) -> Any:
     return model
 
 
-class _Unet:
-    """The unet as a `DenoiserNetwork`: integer timesteps as LeRobot passes them."""
+class LeRobotUnet:
+    """LeRobot's DiffusionPolicy unet as a vls `DenoiserNetwork` (condition = its global_cond)."""
 
     def __init__(self, model: Any) -> None:
         self.model = model
@@ -49,7 +49,8 @@ class _Unet:
         return self.model._prepare_global_conditioning(batch)
 
     def __call__(self, x: Tensor, time: Tensor, condition: Tensor | None) -> Tensor:
-        return self.model.unet(x, time, global_cond=condition)
+        # vls passes the integer timestep as a float; LeRobot passes it as long
+        return self.model.unet(x, time.long(), global_cond=condition)
 
 
 class LeRobotDiffusion(DiffusionPolicy):
@@ -66,7 +67,7 @@ class LeRobotDiffusion(DiffusionPolicy):
         cfg = model.config
         if cfg.prediction_type != "epsilon":
             raise PolicyError(f"only epsilon prediction is supported, got {cfg.prediction_type!r}")
-        super().__init__(_Unet(model), model.noise_scheduler, int(model.num_inference_steps),
+        super().__init__(LeRobotUnet(model), model.noise_scheduler, int(model.num_inference_steps),
                          horizon=cfg.horizon, action_dim=cfg.action_feature.shape[0], eta=eta)
         self.model = model
         self.n_obs_steps = cfg.n_obs_steps
