@@ -108,8 +108,14 @@ def test_gripper_events_grasp_and_drop(ckpt):
     c = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt))
     c.begin(program, pts)
     hand = torch.tensor([0.0, 0.6, 0.03])
-    c.executed = [np.array([0, 0, 0, -1.0]), np.array([0, 0, 0, 1.0])]
+    close = np.array([0, 0, 0, 1.0])
+    settle = c.config.grasp_settle
+    c.executed = [np.array([0, 0, 0, -1.0])] + [close] * (settle - 1)
+    assert c._execution_events(pts.positions(), hand) == []  # the fingers are still shutting
+    c.executed = [close]
     assert c._execution_events(pts.positions(), hand) == [Event.CLOSED] and c.held == 0
+    c.executed = [close] * settle
+    assert c._execution_events(pts.positions(), hand) == []  # one close, one event
     c._apply(Event.CLOSED, 0.5)
     assert c.stage == 1  # grasped: on to lifting
     c.executed = [np.array([0, 0, 0, 1.0])]
@@ -118,8 +124,11 @@ def test_gripper_events_grasp_and_drop(ckpt):
     assert c._execution_events(pts.positions(), away) == [Event.DROPPED]
     c._apply(Event.DROPPED, 0.5)
     assert c.stage == 0  # back to the grasp
-    c.executed = [np.array([0, 0, 0, -1.0]), np.array([0, 0, 0, 1.0])]
+    c.executed = [np.array([0, 0, 0, -1.0])] + [close] * settle
     assert c._execution_events(pts.positions(), away) == []  # closing far from anything
+    # a close released before it settles is no grasp
+    c.executed = [np.array([0, 0, 0, -1.0])] + [close] * (settle - 1) + [-close] + [close]
+    assert c._execution_events(pts.positions(), hand) == []
 
 
 def test_manager_queries_are_bounded(ckpt):

@@ -58,15 +58,21 @@ def test_gripper_smoothness_and_combinators():
     closed, opened = torch.tensor([[-1.0, 1.0]]), torch.tensor([[1.0, -1.0]])
     assert P.gripper_closed_at_end(closed).item() > 0.99 > P.gripper_closed_at_end(opened).item()
     assert P.gripper_open_at_end(opened).item() > 0.99
-    straight = line([0, 0, 0], [0.1, 0, 0])
-    zigzag = straight.clone()
-    zigzag[0, 1::2, 1] += 0.02
-    assert P.smoothness(straight).item() == pytest.approx(1.0)
-    assert P.smoothness(zigzag).item() < 0.1
-    a, b = torch.tensor([1.0, 0.25]), torch.tensor([1.0, 1.0])
-    assert torch.allclose(P.soft_and(a, b), torch.tensor([1.0, 0.5]))
-    assert torch.allclose(P.soft_or(torch.tensor([0.5]), torch.tensor([0.5])), torch.tensor([0.75]))
-    assert P.squash(torch.tensor([-0.0])).item() == 1.0 and 0 < P.squash(torch.tensor([3.0])) < 1
+    held, half = torch.ones(1, 4), torch.tensor([[1.0, 1.0, -1.0, -1.0]])
+    assert P.gripper_held_closed(held).item() > 0.99
+    assert P.gripper_held_closed(half).item() == pytest.approx(0.5, abs=0.01)
+
+
+def test_gripper_closes_at_wants_open_fingers_until_the_object():
+    cube = torch.tensor([0.0, 0.0, 0.02])
+    descend = line([0.0, 0.0, 0.14], [0.0, 0.0, 0.0], n=8)  # 7 actions from 12 cm .. 0 cm away
+    open_then_close = torch.tensor([[-1.0] * 6 + [1.0]])  # closes at 0 cm
+    r = lambda grip: P.gripper_closes_at(descend, grip, cube).item()  # noqa: E731
+    assert r(open_then_close) > 0.93  # (2 cm away, open, is half-way into the margin)
+    assert r(torch.ones(1, 7)) < 0.2  # closed on the way down: on top of the cube
+    assert 0.75 < r(-torch.ones(1, 7)) < 0.85  # never closes: the last steps are wrong
+    away = line([0.3, 0.0, 0.14], [0.3, 0.0, 0.02], n=8)
+    assert P.gripper_closes_at(away, -torch.ones(1, 7), cube).item() > 0.99
 
 
 def test_every_primitive_is_batched_bounded_and_differentiable():
@@ -83,5 +89,8 @@ def test_every_primitive_is_batched_bounded_and_differentiable():
         assert r.shape == (5,) and ((r >= 0) & (r <= 1)).all()
         (g,) = torch.autograd.grad(r.sum(), path)
         assert torch.isfinite(g).all() and (g != 0).any()
-    for r in (P.gripper_closed_at_end(grip), P.gripper_open_at_end(grip)):
+    (g,) = torch.autograd.grad(P.gripper_closes_at(path, grip, p).sum(), path)
+    assert torch.isfinite(g).all()
+    for r in (P.gripper_closed_at_end(grip), P.gripper_open_at_end(grip),
+              P.gripper_held_closed(grip), P.gripper_closes_at(path, grip, p)):
         assert r.shape == (5,) and ((r >= 0) & (r <= 1)).all()

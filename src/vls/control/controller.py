@@ -2,9 +2,9 @@
 stage's reward, then adapt the strength and switch stages from the feedback.
 
 Per chunk t (the policy's receding horizon: `n_action_steps` of each chunk are executed):
-  1. events from the actions just executed: the gripper closing next to a keypoint (CLOSED, and
-     that keypoint is now "held"), releasing it (OPENED), the held keypoint leaving the hand
-     (DROPPED); each goes to the stage manager.
+  1. events from the actions just executed: the gripper closed for `grasp_settle` steps next to
+     a keypoint (CLOSED, and that keypoint is now "held"), releasing it (OPENED), the held
+     keypoint leaving the hand (DROPPED); each goes to the stage manager.
   2. keypoints now (tracking), the stage's reward `R_s(chunk)` decoded from the hand's position.
   3. `steer(policy, condition, R_s, steering, lambda_t)` -> B particles -> the chosen chunk, its
      reward R_t (the final denoising step's, as in the paper).
@@ -51,9 +51,10 @@ class ControllerConfig:
     patience: int = 6  # chunks low and not improving -> STALL
     steer_eta: float = 0.5  # sampler noise for steered sampling (FK needs a stochastic sampler)
     grasp_distance: float = 0.04  # m: a close counts as a grasp of a keypoint this near the hand
+    grasp_settle: int = 8  # steps the close must be held before it counts (the fingers' travel)
     drop_distance: float = 0.08  # m: the held keypoint this far from the hand -> DROPPED
     max_queries: int = 16  # stage-manager queries per episode before the offline rules take over
-    base_floor: float = 0.05  # floor of R_base in the adaptive schedule
+    base_floor: float = 0.15  # floor of R_base in the adaptive schedule (adaptive.py)
 
     def __post_init__(self) -> None:
         for k in ("lambda_max", "retry_gain", "max_boost", "grasp_distance", "drop_distance",
@@ -63,8 +64,8 @@ class ControllerConfig:
                 raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
         if not 0.0 <= self.steer_eta <= 1.0:
             raise ValueError("steer_eta must be in [0, 1]")
-        if self.patience < 1 or self.max_queries < 0:
-            raise ValueError("patience must be >= 1 and max_queries >= 0")
+        if self.patience < 1 or self.max_queries < 0 or self.grasp_settle < 1:
+            raise ValueError("patience and grasp_settle must be >= 1 and max_queries >= 0")
 
 
 class VLSController(PolicyRunner):
@@ -98,6 +99,7 @@ class VLSController(PolicyRunner):
         self.state: np.ndarray | None = None
         self.executed: list[np.ndarray] = []
         self.grip_closed, self.held = False, None
+        self.closed_steps, self.close_pending = 0, False  # the current close, not yet judged
         self.strength = AdaptiveStrength(self.config.lambda_max, self.config.adaptive,
                                          self.config.base_floor)
         self.trigger = self._trigger()
@@ -179,14 +181,22 @@ class VLSController(PolicyRunner):
         for a in self.executed:
             closed = bool(a[-1] > 0)  # last action dim: gripper, +1 close (both suites)
             if closed and not self.grip_closed:
-                near = int(dist.argmin()) if len(dist) else None
-                if near is not None and float(dist[near]) <= self.config.grasp_distance:
-                    self.held = near
-                    events.append(Event.CLOSED)
-            elif not closed and self.grip_closed and self.held is not None:
-                self.held = None  # a release of what was grasped
-                events.append(Event.OPENED)
+                self.closed_steps, self.close_pending = 0, True
+            elif not closed and self.grip_closed:
+                self.close_pending = False
+                if self.held is not None:
+                    self.held = None  # a release of what was grasped
+                    events.append(Event.OPENED)
+            self.closed_steps += closed
             self.grip_closed = closed
+        # a close is judged once the fingers have had `grasp_settle` steps to shut: lifting at
+        # once pulls the object out of half-closed fingers
+        if self.close_pending and self.closed_steps >= self.config.grasp_settle:
+            self.close_pending = False
+            near = int(dist.argmin()) if len(dist) else None
+            if near is not None and float(dist[near]) <= self.config.grasp_distance:
+                self.held = near
+                events.append(Event.CLOSED)
         if self.held is not None and float(dist[self.held]) > self.config.drop_distance:
             self.held = None
             events.append(Event.DROPPED)

@@ -159,6 +159,13 @@ def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[flo
     return tuple(v / n for v in d) if n > 1e-6 else tuple(default)
 
 
+def _grasp(obj: str) -> list[_Stage]:
+    """Down onto `obj` from above with the fingers open until they are around it; the policy
+    closes them (the stage ends with the close)."""
+    return [_Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
+                            f"scale=0.02), gripper_open_until_near(traj, grip, {obj}))", "close")]
+
+
 def _plan(text: str, scene: _Scene) -> list[_Stage]:
     t = " ".join(text.lower().replace(",", " ").split())
     t = re.sub(r"\b(left|right|up|down)wards\b", r"\1", t)
@@ -186,10 +193,10 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
     if m:
         o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
         above = f"{kp.format(g.id)} + {_vec((0, 0, 0.10))}"
-        return [_Stage("grasp", f"approach_from_above(traj, {kp.format(o.id)}, height=0.05)",
-                       "close"),
+        return [*_grasp(kp.format(o.id)),
                 _Stage("carry", f"soft_and(reach(traj, {above}), "
-                                f"above_plane(traj[:, 1:], {kp.format(g.id)}[2] + 0.02))"),
+                                f"above_plane(traj[:, 1:], {kp.format(g.id)}[2] + 0.02), "
+                                "gripper_held_closed(grip))"),
                 _Stage("place", f"reach(traj, {kp.format(g.id)} + {_vec((0, 0, 0.03))}, "
                                 "scale=0.03)", "open")]
 
@@ -222,17 +229,27 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         if part is None:
             raise CompileError(f"no {m['part']} in the scene; keypoints: {scene.labels()}")
         down = bool(re.search(r"\b(?:down|lower|off)\b", t))
-        d = DIRECTIONS["down" if down else "up"]
-        return [_Stage(f"reach {m['part']}", f"reach(traj, {kp.format(part.id)}, scale=0.04)"),
-                _Stage("move down" if down else "move up", f"move_along(traj, {_vec(d)}, 0.08)")]
+        tip = kp.format(part.id)
+        if down:  # press the tip down from just above it, following it round towards the hinge
+            # (the tip keypoint moves with the lever: the target moves on every chunk)
+            return [_Stage(f"over the {m['part']}",
+                           f"reach(traj, {tip} + {_vec((0, 0, 0.045))}, scale=0.04)"),
+                    _Stage("move down", f"reach(traj, {tip} + {_vec((0, 0.03, -0.06))})")]
+        # up: a hanging lever (hinge above and behind its tip) is swung up from its far side,
+        # reached from high over the hinge, towards the robot
+        return [_Stage(f"over the {m['part']}",
+                       f"reach(traj, {tip} + {_vec((0, 0.055, 0.30))}, scale=0.05)"),
+                _Stage(f"behind the {m['part']}",
+                       f"reach(traj, {tip} + {_vec((0, 0.045, 0.0))}, scale=0.03)"),
+                _Stage("move up", f"move_along(traj, {_vec((0, -0.894, 0.447))}, 0.08)")]
 
     m = re.match(r"(?:lift|raise|hoist|pick up|pick|grab|take|hold up)\s+(?P<obj>.+?)(?:\s+up)?"
                  r"(?:\s+(?:off|from) the table|\s+into the air)?$", t)
     if m:
         o = scene.resolve(m["obj"])
-        return [_Stage("grasp", f"approach_from_above(traj, {kp.format(o.id)}, height=0.05)",
-                       "close"),
-                _Stage("lift", f"reach(traj, {kp.format(o.id)} + {_vec((0, 0, 0.10))})")]
+        return [*_grasp(kp.format(o.id)),
+                _Stage("lift", f"soft_and(reach(traj, {kp.format(o.id)} + {_vec((0, 0, 0.10))}), "
+                               "gripper_held_closed(grip))")]
 
     m = re.match(r"(?P<verb>open|pull out|pull open|close|shut|push in|push shut)\s+(?:the\s+)?"
                  r"(?:.*\s)?drawer", t)
@@ -267,9 +284,13 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         handle = scene.find(f"{part} handle", part, "window handle", "door handle")
         if handle is None:
             raise CompileError(f"no {part} in the scene; keypoints: {scene.labels()}")
-        return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),
-                _Stage(f"slide {m['dir']}",
-                       f"move_along(traj, {_vec(DIRECTIONS[m['dir']])}, 0.10)")]
+        d = DIRECTIONS[m["dir"]]  # the hand pushes from the handle's far side
+        return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)} - 0.05 * {_vec(d)}, "
+                                       "scale=0.04)"),
+                # the handle keypoint moves with the window: a target just beyond it, renewed
+                # every chunk, keeps the hand on the handle's line
+                _Stage(f"slide {m['dir']}", f"reach(traj, {kp.format(handle.id)} + 0.06 * "
+                                            f"{_vec(d)}, scale=0.04)")]
 
     if re.match(r"(?:press|push|hit|click|tap)\s+(?:the\s+|on the\s+)?(?:.*\s)?button", t):
         button = scene.find("button")
@@ -303,6 +324,7 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
             "keypoints": [{"id": k.id, "label": k.label, "xyz": list(k.xyz)} for k in keypoints],
             "stages": [{"name": s.name, "advance": advance, "reinforce": reinforce,
                         "gripper": s.gripper,
-                        "source": f"def reward(traj, kp):\n    return {s.body}\n"}
+                        "source": f"def reward(traj, kp{', grip' if 'grip' in s.body else ''}):"
+                                  f"\n    return {s.body}\n"}
                        for s in stages]}
     return compile_program(data, horizon=horizon)

@@ -113,6 +113,31 @@ def gripper_open_at_end(grip: Tensor, sharpness: float = 5.0) -> Tensor:
     return torch.sigmoid(-sharpness * grip[:, -1])
 
 
+def gripper_held_closed(grip: Tensor, sharpness: float = 5.0) -> Tensor:
+    """Every gripper command of the chunk is 'close' (the mean of the soft closures): a held
+    object stays held while the hand moves."""
+    return torch.sigmoid(sharpness * grip).mean(dim=1)
+
+
+def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.02,
+                            sharpness: float = 5.0, margin: float = 0.005) -> Tensor:
+    """The gripper stays open while the hand is farther than `radius` metres from p; closing
+    within it is left free (fingers closed too early land on top of the object). Action t is
+    judged at the position it starts from, path[:, t]."""
+    far = torch.sigmoid((torch.linalg.vector_norm(path[:, :-1] - p, dim=-1) - radius) / margin)
+    return 1.0 - (far * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
+
+
+def gripper_closes_at(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.015,
+                      sharpness: float = 5.0, margin: float = 0.005) -> Tensor:
+    """A grasp of p: the gripper is open while the hand is farther than `radius` metres from p
+    and closed within it (fingers closed too early land on top of the object; open ones at it
+    grasp nothing). Action t is judged at the position it starts from, path[:, t]."""
+    far = torch.sigmoid((torch.linalg.vector_norm(path[:, :-1] - p, dim=-1) - radius) / margin)
+    closed = torch.sigmoid(sharpness * grip)  # [B, T]
+    return (far * (1.0 - closed) + (1.0 - far) * closed).mean(dim=1)  # [B]
+
+
 def smoothness(path: Tensor, scale: float = 0.01) -> Tensor:
     """Small accelerations: exp(-RMS of the second difference / scale)."""
     if path.shape[1] < 3:
@@ -139,4 +164,4 @@ def soft_or(*rewards: Tensor) -> Tensor:
 PRIMITIVES = {f.__name__: f for f in (
     dist_end, dist_min, dist_mean, closeness, squash, reach, touch, reach_then_hold, above_plane,
     approach_from_above, inside_box, away_from, move_along, gripper_closed_at_end,
-    gripper_open_at_end, smoothness, soft_and, soft_or)}
+    gripper_open_at_end, gripper_held_closed, gripper_open_until_near, gripper_closes_at, smoothness, soft_and, soft_or)}
