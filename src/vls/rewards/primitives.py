@@ -164,4 +164,5 @@ def soft_or(*rewards: Tensor) -> Tensor:
 PRIMITIVES = {f.__name__: f for f in (
     dist_end, dist_min, dist_mean, closeness, squash, reach, touch, reach_then_hold, above_plane,
     approach_from_above, inside_box, away_from, move_along, gripper_closed_at_end,
-    gripper_open_at_end, gripper_held_closed, gripper_open_until_near, gripper_closes_at, smoothness, soft_and, soft_or)}
+    gripper_open_at_end, gripper_held_closed, gripper_open_until_near, gripper_closes_at,
+    smoothness, soft_and, soft_or)}
