@@ -29,6 +29,19 @@ def test_adaptive_lambda_golden_numbers():
         adaptive_lambda(float("nan"), 0.5, 1.0)
 
 
+def test_a_far_first_chunk_does_not_switch_guidance_off():
+    """A stage that starts far from its goal (first reward ~0) keeps guiding until its reward
+    is well up: the controller's R_base floor. At the old floor 0.05, lambda at R = 0.3 was
+    0.7 % of lambda_max and multi-stage programs stalled half-way."""
+    from vls.control import ControllerConfig
+
+    cfg = ControllerConfig()
+    s = AdaptiveStrength(cfg.lambda_max, base_floor=cfg.base_floor)
+    s.update(0.0)
+    assert s.update(0.3) > 0.25 * cfg.lambda_max
+    assert s.update(0.9) < 0.05 * cfg.lambda_max  # and still lets the policy finish
+
+
 def test_lambda_falls_as_the_reward_improves():
     s = AdaptiveStrength(2.0)
     assert s.current == 1.0  # first chunk of a stage

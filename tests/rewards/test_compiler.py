@@ -143,3 +143,41 @@ def test_missing_parts_are_named():
         compile_instruction("open the drawer", cubes)
     with pytest.raises(CompileError, match="no button"):
         compile_instruction("press the button", cubes)
+
+
+def score_with(program, stage, path, grip, keypoints=None):
+    kp = program.keypoint_tensor() if keypoints is None else keypoints
+    return float(program.stage_function(stage)(path, kp, grip))
+
+
+def test_grasp_wants_open_fingers_down_to_the_cube_and_lift_wants_them_shut():
+    program = compile_instruction("lift the red cube", SCENE)
+    red = SCENE[0].xyz
+    descent = down_to(red)  # 16 actions: 8 to 10 cm over the cube, 8 straight down
+    fist = torch.ones(1, 16)  # closed all the way down: the fingers land on top of the cube
+    open_then_close = torch.cat([-torch.ones(1, 15), torch.ones(1, 1)], dim=1)
+    assert score_with(program, 0, descent, open_then_close) > score_with(
+        program, 0, descent, fist) + 0.2
+    up = path_to(above(red), start=red)
+    assert score_with(program, 1, up, torch.ones(1, 16)) > score_with(
+        program, 1, up, -torch.ones(1, 16)) + 0.3
+
+
+def test_part_pushes_follow_the_moving_handle():
+    """The slide and lever-down targets are made from the part's keypoint, which the controller
+    renews every chunk: as the part moves the target moves with it."""
+    slide = compile_instruction("slide the window to the left", SCENE)
+    kp = slide.keypoint_tensor()
+    moved = kp.clone()
+    moved[7, 0] -= 0.05  # the window handle, 5 cm further left
+    handle = SCENE[7].xyz
+    onward = path_to(shifted(handle, dx=-0.11), start=shifted(handle, dx=-0.05))
+    grip = torch.zeros(1, 16)
+    assert score_with(slide, 1, onward, grip, moved) > 0.9 > 0.3 > score_with(
+        slide, 1, onward, grip, kp)
+    lever = compile_instruction("move the switch down", SCENE)
+    tip = SCENE[6].xyz
+    press = path_to((tip[0], tip[1] + 0.03, tip[2] - 0.06), start=above(tip, 0.045))
+    assert score_with(lever, 1, press, grip) > 0.9
+    sideways = path_to((tip[0] + 0.08, tip[1], tip[2] + 0.045), start=above(tip, 0.045))
+    assert score_with(lever, 1, sideways, grip) < 0.2
