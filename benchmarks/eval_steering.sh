@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
 # The steering evaluation of issue 6: methods side by side on the same frozen policies and seeds.
-# Usage: EPISODES=20 WORKERS=2 bash benchmarks/eval_steering.sh [OUT_DIR]
-# Every run folder is resumable (rerun the same command after a kill); `vls report` per folder.
+# Usage: EPISODES=20 MW_EPISODES=10 ABL_EPISODES=4 WORKERS=2 bash benchmarks/eval_steering.sh [OUT]
+# EPISODES per task and method for the tabletop table, MW_EPISODES for Meta-World, ABL_EPISODES
+# for the ablations and the particle sweep (each defaults to EPISODES). Every run folder is
+# resumable (rerun the same command after a kill); `vls report` per folder.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VLS=.venv/bin/vls
 OUT=${1:-runs/steering}
 EPISODES=${EPISODES:-20}
+MW_EPISODES=${MW_EPISODES:-$EPISODES}
+ABL_EPISODES=${ABL_EPISODES:-$EPISODES}
 WORKERS=${WORKERS:-2}
 mkdir -p "$OUT"
 METHODS=${METHODS:-base,no-prior,itps,dynaguide,vls}
@@ -16,12 +20,12 @@ for ood in position instruction; do
   $VLS report "$OUT/tabletop-$ood"
 done
 $VLS eval --suite metaworld --tasks all --ood position --methods "${METHODS/,dynaguide/}" \
-  --episodes "$EPISODES" --workers "$WORKERS" --out "$OUT/metaworld-position" --json \
+  --episodes "$MW_EPISODES" --workers "$WORKERS" --out "$OUT/metaworld-position" --json \
   > "$OUT/metaworld-position.json"
 $VLS report "$OUT/metaworld-position"
 # ablations and the particle sweep on the tabletop position suite
 $VLS eval --suite tabletop --tasks all --ood position \
   --methods vls,vls-no-grad,vls-no-fk,vls-no-rbf,vls-no-adaptive,vls-no-schmitt \
-  --particles "${PARTICLES:-1,2,5,10,20}" --episodes "$EPISODES" --workers "$WORKERS" \
+  --particles "${PARTICLES:-1,2,5,10,20}" --episodes "$ABL_EPISODES" --workers "$WORKERS" \
   --out "$OUT/tabletop-position-ablations" --json > "$OUT/tabletop-position-ablations.json"
 $VLS report "$OUT/tabletop-position-ablations"
