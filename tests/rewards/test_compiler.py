@@ -34,6 +34,8 @@ CASES = {
     "slide the blue block right": (["get behind", "push"], 1),
     "nudge the pink cube forward": (["get behind", "push"], 2),
     "push the blue cube towards the robot": (["get behind", "push"], 1),
+    "push the red cube to the plate": (["grasp", "push"], 8),
+    "slide the pink block onto the bowl": (["grasp", "push"], 9),
     "put the red cube on the plate": (["grasp", "carry", "place"], 8),
     "place the blue block in the bowl": (["grasp", "carry", "place"], 9),
     "pick up the pink cube and put it on the plate": (["grasp", "carry", "place"], 8),

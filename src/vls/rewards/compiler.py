@@ -213,13 +213,12 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
                  r"(?P<tgt>.+)", t)
     if m and not re.search(r"\b(left|right|forward|backward|back|away)$", t):
         o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
-        u = [b - a for a, b in zip(o.xyz, g.xyz, strict=True)]
-        u[2] = 0.0
-        n = sum(v * v for v in u) ** 0.5 or 1.0
-        u = tuple(v / n for v in u)
-        return [_Stage("get behind", f"reach(traj, {kp.format(o.id)} - 0.06 * {_vec(u)}, "
-                                     "scale=0.04)"),
-                _Stage("push", f"reach(traj, {kp.format(g.id)} - 0.03 * {_vec(u)}, scale=0.04)")]
+        # take hold of the object and bring it to the target, as pushing policies trained on
+        # Meta-World's push expert do (a "get behind, then push" program pulled the hand away
+        # from the policy's own grasp: 0 / 10 under `position`)
+        return [*_grasp(kp.format(o.id)),
+                _Stage("push", f"soft_and(reach(traj, {kp.format(g.id)}, scale=0.04), "
+                               "gripper_held_closed(grip))")]
 
     m = re.match(r"(?:flip|toggle|turn|switch|raise|lower|lift|push|pull|move|press)\s+"
                  r"(?:on\s+|off\s+|up\s+|down\s+)?(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)\b",
