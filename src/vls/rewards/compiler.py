@@ -159,11 +159,11 @@ def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[flo
     return tuple(v / n for v in d) if n > 1e-6 else tuple(default)
 
 
-def _grasp(obj: str) -> list[_Stage]:
+def _grasp(obj: str) -> _Stage:
     """Down onto `obj` from above with the fingers open until they are around it; the policy
     closes them (the stage ends with the close)."""
-    return [_Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
-                            f"scale=0.02), gripper_open_until_near(traj, grip, {obj}))", "close")]
+    return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
+                           f"scale=0.02), gripper_open_until_near(traj, grip, {obj}))", "close")
 
 
 def _plan(text: str, scene: _Scene) -> list[_Stage]:
@@ -193,7 +193,7 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
     if m:
         o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
         above = f"{kp.format(g.id)} + {_vec((0, 0, 0.10))}"
-        return [*_grasp(kp.format(o.id)),
+        return [_grasp(kp.format(o.id)),
                 _Stage("carry", f"soft_and(reach(traj, {above}), "
                                 f"above_plane(traj[:, 1:], {kp.format(g.id)}[2] + 0.02), "
                                 "gripper_held_closed(grip))"),
@@ -216,7 +216,7 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         # take hold of the object and bring it to the target, as pushing policies trained on
         # Meta-World's push expert do (a "get behind, then push" program pulled the hand away
         # from the policy's own grasp: 0 / 10 under `position`)
-        return [*_grasp(kp.format(o.id)),
+        return [_grasp(kp.format(o.id)),
                 _Stage("push", f"soft_and(reach(traj, {kp.format(g.id)}, scale=0.04), "
                                "gripper_held_closed(grip))")]
 
@@ -246,7 +246,7 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
                  r"(?:\s+(?:off|from) the table|\s+into the air)?$", t)
     if m:
         o = scene.resolve(m["obj"])
-        return [*_grasp(kp.format(o.id)),
+        return [_grasp(kp.format(o.id)),
                 _Stage("lift", f"soft_and(reach(traj, {kp.format(o.id)} + {_vec((0, 0, 0.10))}), "
                                "gripper_held_closed(grip))")]
 

@@ -119,12 +119,17 @@ def gripper_held_closed(grip: Tensor, sharpness: float = 5.0) -> Tensor:
     return torch.sigmoid(sharpness * grip).mean(dim=1)
 
 
+def _far(path: Tensor, p: Tensor, radius: float, margin: float) -> Tensor:
+    """`[B, T]` soft indicator that action t starts (at path[:, t]) farther than radius from p."""
+    return torch.sigmoid((torch.linalg.vector_norm(path[:, :-1] - p, dim=-1) - radius) / margin)
+
+
 def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.02,
                             sharpness: float = 5.0, margin: float = 0.005) -> Tensor:
     """The gripper stays open while the hand is farther than `radius` metres from p; closing
     within it is left free (fingers closed too early land on top of the object). Action t is
     judged at the position it starts from, path[:, t]."""
-    far = torch.sigmoid((torch.linalg.vector_norm(path[:, :-1] - p, dim=-1) - radius) / margin)
+    far = _far(path, p, radius, margin)
     return 1.0 - (far * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
 
 
@@ -133,7 +138,7 @@ def gripper_closes_at(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.0
     """A grasp of p: the gripper is open while the hand is farther than `radius` metres from p
     and closed within it (fingers closed too early land on top of the object; open ones at it
     grasp nothing). Action t is judged at the position it starts from, path[:, t]."""
-    far = torch.sigmoid((torch.linalg.vector_norm(path[:, :-1] - p, dim=-1) - radius) / margin)
+    far = _far(path, p, radius, margin)
     closed = torch.sigmoid(sharpness * grip)  # [B, T]
     return (far * (1.0 - closed) + (1.0 - far) * closed).mean(dim=1)  # [B]
 
