@@ -44,12 +44,12 @@ def image_png(image: Any) -> bytes | None:
     """The observation's image `[H, W, 3]` uint8 as PNG bytes (None when absent)."""
     if image is None:
         return None
-    from vls.serve.protocol import ProtocolError
+    from vls.serve.protocol import MAX_PIXELS, ProtocolError
     from vls.vlm.images import png_bytes
 
     if not (isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 3
-            and image.shape[2] == 3 and 0 < image.shape[0] <= 4096 and 0 < image.shape[1] <= 4096):
-        raise ProtocolError("image must be a uint8 array [H, W, 3] (H, W <= 4096)")
+            and image.shape[2] == 3 and 0 < image.shape[0] * image.shape[1] <= MAX_PIXELS):
+        raise ProtocolError(f"image must be a uint8 array [H, W, 3] with H * W <= {MAX_PIXELS}")
     return png_bytes(image)
 
 
