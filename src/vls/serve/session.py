@@ -5,6 +5,11 @@ request at a time (a guard raises if that is broken), so no controller, generato
 table is shared. Episodes are set up as `run_episode` sets them up (same seed, program, runner),
 and each state the robot observed goes through `runner.act` as in-process, so the chunks, the
 executed-action events and the observation history match an in-process run exactly.
+
+Every request is checked before the episode changes (states the normaliser can take, keypoints
+inside the workspace, bounded grounding work) and every chunk after it is sampled: actions that
+are not finite never leave (`ActionRefused`; the episode ends and `refused` says why). A
+connection that closes calls `cancel()`: its request in flight stops at its next step.
 """
 
 from __future__ import annotations
@@ -21,12 +26,16 @@ from vls.evaluation.methods import unlearned_prior
 from vls.rewards.compiler import CompileError
 from vls.rewards.program import compile_program
 from vls.rewards.sandbox import RewardProgramError
-from vls.serve.config import Engine
+from vls.serve.config import ActionRefused, Engine
 from vls.serve.keypoints import MessageKeypoints, ServerGrounding, grounding_field
 from vls.serve.protocol import ProtocolError, Request
 from vls.serve.synthesis import image_png, synthesize_program
 from vls.training.runner import PolicyRunner
 from vls.vlm import VLMError
+
+
+class Cancelled(Exception):
+    """The connection that sent this request has closed; its work stopped."""
 
 
 class Session:
@@ -39,7 +48,19 @@ class Session:
         self.episode = -1  # index of the current episode on this connection
         self.sent = 0  # rows of the last response (actions the robot may have executed since)
         self.image: bytes | None = None  # the latest observation image (PNG), for the VLM
+        self.refused: str | None = None  # why the server ended the last episode, if it did
+        self.clipped = 0  # action values clipped into the action space in the last response
         self._guard = threading.Lock()
+        self._cancelled = threading.Event()
+
+    def cancel(self) -> None:
+        """Called from the event loop when the connection closes (any thread may call it)."""
+        self._cancelled.set()
+
+    def checkpoint(self) -> None:
+        """Raise Cancelled if the connection has closed (between the steps of a request)."""
+        if self._cancelled.is_set():
+            raise Cancelled("the client closed the connection")
 
     # -- one request ------------------------------------------------------------------------
     def infer(self, req: Request) -> dict[str, Any]:
@@ -47,13 +68,24 @@ class Session:
         if not self._guard.acquire(blocking=False):
             raise RuntimeError("a session served two requests at once (one connection only)")
         try:
+            self.checkpoint()
             t0 = time.perf_counter()
+            self.engine.check_state(req.states, req.flat)
+            if req.keypoint_xyz is not None:
+                self.engine.check_keypoints(req.keypoint_xyz)
             new = (self.runner is None or req.reset
                    or (req.prompt is not None and req.prompt != self.instruction))
             actions = self._begin(req) if new else self._continue(req)
-            self.sent = len(actions)
-            return {"actions": np.stack(actions).astype(np.float32),
-                    "steering": self.steering_state(),
+            try:
+                out, self.clipped = self.engine.checked_actions(np.stack(actions))
+            except ActionRefused as e:  # the episode ends here; the next request starts one
+                chunk = getattr(self.runner, "chunk_index", None)
+                self.refused = f"episode {self.episode}" + (
+                    f", chunk {chunk - 1}" if chunk else "") + f": {e}"
+                self.runner, self.sent = None, 0
+                raise ActionRefused(self.refused) from None
+            self.sent = len(out)
+            return {"actions": out, "steering": self.steering_state(),
                     "infer_ms": 1000.0 * (time.perf_counter() - t0)}
         finally:
             self._guard.release()
@@ -67,7 +99,8 @@ class Session:
         source: MessageKeypoints | ServerGrounding | None = None
         if steered and req.keypoint_xyz is None:  # RGB-D views: grounded here
             kinds = ("centre",) if e.vlm is None else ("centre", "surface")
-            source = ServerGrounding(*grounding_field(req.raw), kinds=kinds)
+            source = ServerGrounding(*grounding_field(req.raw), kinds=kinds,
+                                     check=e.check_keypoints)
         elif steered:  # everything is validated before the session changes
             labels, xyz = req.keypoint_labels, req.keypoint_xyz
             if labels is None:
@@ -76,6 +109,7 @@ class Session:
         seed = e.config.seed if req.seed is None else req.seed
         program = fallback = error = manager = None
         image = image_png(req.raw.get("image"))
+        self.checkpoint()
         if source is not None:
             try:
                 program, fallback = synthesize_program(e.vlm, req.prompt, source.table(),
@@ -84,6 +118,7 @@ class Session:
                     program = target_program(program, horizon)
             except (CompileError, RewardProgramError, VLMError) as err:
                 error = str(err)  # e.g. a replay folder without this request: run unsteered
+        self.checkpoint()
         self.image = image
         if program is not None:
             prior = unlearned_prior(e.ckpt, e.method.controller.steer_eta) \
@@ -100,7 +135,7 @@ class Session:
             runner = PolicyRunner(e.ckpt, seed)
             runner.reset(seed)
         self.runner, self.source, self.program_error = runner, source, error
-        self.instruction, self.episode = req.prompt, self.episode + 1
+        self.instruction, self.episode, self.refused = req.prompt, self.episode + 1, None
         return self._chunk(req.states[-1])
 
     def _continue(self, req: Request) -> list[np.ndarray]:
@@ -109,8 +144,7 @@ class Session:
         if not req.flat and len(req.states) > self.sent:
             raise ProtocolError(f"state has {len(req.states)} rows, but the last response had "
                                 f"{self.sent} actions (one row per executed action)")
-        if "image" in req.raw:
-            self.image = image_png(req.raw["image"])
+        image = image_png(req.raw["image"]) if "image" in req.raw else self.image
         if isinstance(self.source, ServerGrounding):
             frames, id_labels, _ = grounding_field(req.raw)
             self.source.update(frames, id_labels)
@@ -120,6 +154,8 @@ class Session:
             labels, xyz = req.keypoint_labels, req.keypoint_xyz
             self.source.check(labels, xyz)
             self.source.update(xyz)
+        self.checkpoint()
+        self.image = image
         if req.flat:  # all of the last response executed; the history restarts here
             if isinstance(runner, VLSController):
                 runner.executed.extend(runner.queue)
@@ -137,14 +173,15 @@ class Session:
 
     # -- what the response says -------------------------------------------------------------
     def steering_state(self) -> dict[str, Any]:
-        """`episode` (index on this connection), `instruction`, `steered`, `program_error`, and
+        """`episode` (index on this connection), `instruction`, `steered`, `program_error`,
+        `clipped` (action values of this response clipped into the action space), and
         for steered chunks the controller's row: `chunk`, `stage` (0-based, when the chunk was
         sampled), `stage_name`, `stages`, `lambda` (the guidance strength used), `reward` (the
         chosen particle's R_s in [0, 1], NaN when the program failed), `next_stage`,
         `next_lambda` (after the feedback) and `events` (trigger / execution events)."""
         out: dict[str, Any] = {"episode": self.episode, "instruction": self.instruction,
                                "method": self.engine.method.name, "program_error":
-                               self.program_error, "steered": False}
+                               self.program_error, "steered": False, "clipped": self.clipped}
         runner = self.runner
         if isinstance(runner, VLSController) and runner.trace:
             row = runner.trace[-1]
