@@ -25,7 +25,10 @@ def _serve(args: argparse.Namespace) -> int:
                              seed=args.seed,
                              max_clients=args.max_clients,
                              max_message_bytes=int(args.max_message_mb * 2 ** 20),
-                             idle_timeout_s=args.idle_timeout)
+                             max_queue=args.max_queue, idle_timeout_s=args.idle_timeout,
+                             allowed_origins=tuple(args.allow_origin),
+                             workspace=_workspace(args.workspace), actions=args.actions,
+                             max_state_z=args.max_state_z)
         server = PolicyServer.from_config(config)
         logging.getLogger("vls.serve").info("warmed up in %.1f s", warm_up(server.engine))
     except ServeConfigError as e:
@@ -44,6 +47,21 @@ def _serve(args: argparse.Namespace) -> int:
         print(f"error: cannot listen on {args.host}:{args.port}: {e}", file=sys.stderr)
         return 1
     return 0
+
+
+def _workspace(text: str | None) -> tuple | None:
+    from vls.serve.synthesis import ServeConfigError
+
+    if text is None:
+        return None
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 6:
+        raise ServeConfigError(f"--workspace {text!r}: expected six numbers "
+                               "x0,y0,z0,x1,y1,z1 (metres, low corner then high corner)")
+    return tuple(v[:3]), tuple(v[3:])
 
 
 def _robot(args: argparse.Namespace) -> int:
@@ -94,14 +112,32 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
                     help="folder caching the model's requests and answers (replay:DIR reads it)")
     sv.add_argument("--suite", choices=("tabletop", "metaworld"), default="tabletop",
                     help="the robot's action space (step size, gain, workspace)")
-    sv.add_argument("--host", default="127.0.0.1")
+    sv.add_argument("--host", default="127.0.0.1",
+                    help="address to listen on (default 127.0.0.1: this machine only). There is "
+                         "no authentication: anyone who reaches the port drives the policy; to "
+                         "serve another machine use an SSH tunnel or an authenticating proxy "
+                         "(README)")
     sv.add_argument("--port", type=non_negative, default=8000, help="0 = any free port")
     sv.add_argument("--seed", type=non_negative, default=0,
                     help="an episode's seed when its first observation sends none")
     sv.add_argument("--max-clients", type=positive, default=8)
     sv.add_argument("--max-message-mb", type=float, default=16.0)
-    sv.add_argument("--idle-timeout", type=float, default=300.0,
-                    help="seconds a silent connection stays open (default 300)")
+    sv.add_argument("--max-queue", type=positive, default=2,
+                    help="frames buffered per connection while one is served (default 2)")
+    sv.add_argument("--idle-timeout", type=float, default=60.0,
+                    help="seconds a silent connection stays open (default 60)")
+    sv.add_argument("--allow-origin", action="append", default=[], metavar="ORIGIN",
+                    help="accept websocket handshakes from this browser Origin, e.g. "
+                         "https://console.example (repeatable; default: refuse every Origin)")
+    sv.add_argument("--workspace", default=None, metavar="X0,Y0,Z0,X1,Y1,Z1",
+                    help="keypoints outside this box (metres) are refused (default: the "
+                         "suite's workspace grown by 0.25 m)")
+    sv.add_argument("--actions", choices=("clip", "refuse"), default="clip",
+                    help="finite actions outside the action space: clip them into it (default; "
+                         "counted in the reply) or refuse the request. Non-finite actions are "
+                         "always refused")
+    sv.add_argument("--max-state-z", type=float, default=1e4,
+                    help="largest |normalised state| accepted (default 1e4)")
     sv.add_argument("--log-level", default="info", choices=("debug", "info", "warning"))
     sv.set_defaults(func=_serve)
 
