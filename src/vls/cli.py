@@ -135,7 +135,11 @@ def _select_tasks(args: argparse.Namespace):
     """`(suite, task names)` from --suite / --tasks / --ood, or None after printing why not."""
     from vls.envs.suites import get_suite
 
-    suite = get_suite(args.suite)
+    try:
+        suite = get_suite(args.suite)
+    except ValueError as e:  # e.g. the libero extra is not installed
+        print(f"error: {e}", file=sys.stderr)
+        return None
     names = sorted(suite.tasks) if args.tasks == "all" else args.tasks.split(",")
     unknown = [n for n in names if n not in suite.tasks]
     if unknown or args.ood not in suite.ood_kinds:
@@ -150,7 +154,11 @@ def _select_tasks(args: argparse.Namespace):
 def _tasks(args: argparse.Namespace) -> int:
     from vls.envs.suites import get_suite
 
-    suite = get_suite(args.suite)
+    try:
+        suite = get_suite(args.suite)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     tasks = [{"name": n, "group": t.group, "instructions": list(t.instructions)}
              for n, t in suite.tasks.items()]
     if args.json:
@@ -162,6 +170,8 @@ def _tasks(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
+    from functools import partial
+
     from vls.envs.demos import collect
 
     selected = _select_tasks(args)
@@ -169,10 +179,10 @@ def _collect(args: argparse.Namespace) -> int:
         return 2
     suite, names = selected
     try:
-        summary = collect(lambda n: suite.make_env(n, args.ood), names, args.episodes,
+        summary = collect(partial(suite.make_env, ood=args.ood), names, args.episodes,
                           args.seed, args.out, args.suite, args.ood, noise=args.noise,
                           render=args.render, progress=not args.json and sys.stderr.isatty(),
-                          hold=args.hold)
+                          hold=args.hold, workers=args.workers)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -186,6 +196,8 @@ def _collect(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vls.envs.suites import SUITES
+
     parser = argparse.ArgumentParser(
         prog="vls", description="Vision-Language Steering of frozen diffusion and flow policies.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -204,7 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
     envs = bench_sub.add_parser(
         "envs", help="simulator steps/s, render time and expert success per task and shift")
     envs.add_argument("--episodes", type=_positive, default=20)
-    envs.add_argument("--suite", choices=("all", "tabletop", "metaworld"), default="all")
+    envs.add_argument("--suite", choices=("all", *SUITES), default="all",
+                      help="all = tabletop and metaworld; LIBERO suites by name")
     envs.add_argument("--tasks", help="comma-separated task names of that suite (default all)")
     envs.add_argument("--json", action="store_true")
     envs.set_defaults(func=_bench_envs)
@@ -237,17 +250,18 @@ def build_parser() -> argparse.ArgumentParser:
     syn.set_defaults(func=_rewards_synthesize)
 
     tasks = sub.add_parser("tasks", help="list a suite's tasks, groups and instructions")
-    tasks.add_argument("--suite", choices=("tabletop", "metaworld"), required=True)
+    tasks.add_argument("--suite", choices=SUITES, required=True)
     tasks.add_argument("--json", action="store_true")
     tasks.set_defaults(func=_tasks)
 
     col = sub.add_parser("collect", help="record expert demonstrations (HDF5, robomimic layout)")
-    col.add_argument("--suite", choices=("tabletop", "metaworld"), required=True)
+    col.add_argument("--suite", choices=SUITES, required=True)
     col.add_argument("--tasks", default="all", help="comma-separated names, or all")
     col.add_argument("--episodes", type=_positive, default=10)
     col.add_argument("--ood", default="none",
                      help="none | position | distractor | appearance | instruction (tabletop); "
-                          "none | position (metaworld)")
+                          "none | position (metaworld); none | position | object | language | "
+                          "task (libero-*)")
     col.add_argument("--seed", type=_non_negative, default=0, help="first episode's seed")
     col.add_argument("--out", required=True, help="output folder: one <task>.hdf5 per task")
     col.add_argument("--noise", type=float, default=0.0,
@@ -255,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--render", action="store_true", help="also store RGB-D from 2 cameras")
     col.add_argument("--hold", type=_non_negative, default=0,
                      help="keep recording the expert this many steps after success (default 0)")
+    col.add_argument("--workers", type=_positive, default=1,
+                     help="processes collecting episodes in parallel (default 1)")
     col.add_argument("--json", action="store_true")
     col.set_defaults(func=_collect)
 

@@ -95,3 +95,20 @@ def test_bench_envs_smoke():
     assert set(out["speed"]["metaworld"]) == {"steps_per_s", "steps_per_s_rgb",
                                               "steps_per_s_rgbd_seg", "rgb_ms_per_frame",
                                               "rgbd_seg_ms_per_frame"}
+
+
+def test_workers_record_the_same_episodes(tmp_path):
+    from functools import partial
+
+    from vls.envs.tabletop.env import TabletopEnv
+
+    make = partial(TabletopEnv, ood="none")
+    one = collect(make, ["lift-red", "open-drawer"], 2, 0, tmp_path / "a", "tabletop", "none",
+                  progress=False)
+    two = collect(make, ["lift-red", "open-drawer"], 2, 0, tmp_path / "b", "tabletop", "none",
+                  progress=False, workers=2)
+    assert one["tasks"] == two["tasks"]
+    for task in ("lift-red", "open-drawer"):
+        a, b = (load_demos(tmp_path / d / f"{task}.hdf5")[1] for d in "ab")
+        assert [e.seed for e in b] == [0, 1]
+        assert all(np.array_equal(x.actions, y.actions) for x, y in zip(a, b, strict=True))

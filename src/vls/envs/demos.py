@@ -7,10 +7,13 @@ LeRobotDataset writer would pull LeRobot and its video stack onto every machine)
 Layout of `<out>/<task>.hdf5`:
   data                       attrs: total (steps), suite, task, ood, format_version, env_args (JSON)
   data/demo_<i>              attrs: num_samples, seed, instruction, success, layout (JSON)
-  data/demo_<i>/actions      [N, 4] float32, env units (delta xyz in [-1, 1], gripper)
+  data/demo_<i>/actions      [N, A] float32, env units: A = 4 (tabletop, Meta-World: delta xyz
+                             in [-1, 1], gripper) or 7 (LIBERO: delta xyz, delta axis-angle,
+                             gripper)
   data/demo_<i>/rewards      [N] float32       dones [N] uint8 (1 on the success step)
   data/demo_<i>/obs/state    [N, S] float64    the env's state vector before each action
-                             (Meta-World: 39; tabletop: 41, fields in `tabletop.env.STATE_FIELDS`)
+                             (Meta-World: 39; tabletop: 41, fields in `tabletop.env.STATE_FIELDS`;
+                             LIBERO: per task, fields in `LiberoEnv.state_fields()`)
   data/demo_<i>/obs/ee_pos   [N, 3] float64    tool-centre position, metres
   data/demo_<i>/obs/<cam>_rgb [N, H, W, 3] uint8, <cam>_depth [N, H, W] float32 (with --render)
 A file is written as `<task>.hdf5.partial` and renamed when complete, so an interrupted run never
@@ -61,7 +64,8 @@ def run_expert_episode(env: Any, seed: int, noise: float = 0.0, render: Any = No
     images: dict[str, list[np.ndarray]] = {}
     success, achieved, left = False, False, hold
     for _ in range(env.max_steps):
-        a = np.clip(policy.get_action(obs) + noise * rng.standard_normal(4), -1, 1)
+        a = np.asarray(policy.get_action(obs))
+        a = np.clip(a + noise * rng.standard_normal(a.shape), -1, 1)
         states.append(obs.copy())
         ee.append(env.hand_pos)
         if render is not None:
@@ -160,28 +164,72 @@ def _attr(v: Any) -> Any:
 
 def collect(make_env: Callable[[str], Any], tasks: list[str], episodes: int, seed: int,
             out: str | Path, suite: str, ood: str, noise: float = 0.0, render: bool = False,
-            progress: bool = True, hold: int = 0) -> dict[str, Any]:
+            progress: bool = True, hold: int = 0, workers: int = 1) -> dict[str, Any]:
     """Record `episodes` expert episodes per task (seeds seed, seed + 1, ...) to out/<task>.hdf5.
 
+    `workers` > 1 runs the episodes in that many processes (`make_env` must then be picklable,
+    e.g. a class or a functools.partial); each file is written once all of its task's episodes
+    are in, and the episodes are the same as with one process.
     Returns the summary `{"suite", "tasks": {NAME: {"episodes", "success"}}, "out"}`."""
     from tqdm import tqdm
 
     summary: dict[str, Any] = {"suite": suite, "tasks": {}, "out": str(out)}
     bar = tqdm(total=len(tasks) * episodes, desc="collect", unit="episode", disable=not progress)
-    for name in tasks:
-        env = make_env(name)
-        cams = env.cameras() if render else None
-        eps = []
-        for i in range(episodes):
-            eps.append(run_expert_episode(env, seed + i, noise=noise, render=cams, hold=hold))
+    jobs = [(name, seed + i) for name in tasks for i in range(episodes)]
+    args = (make_env, noise, render, hold)
+    if workers > 1:
+        import multiprocessing as mp
+
+        pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init, initargs=args)
+        results = pool.imap(_worker_episode, jobs)
+    else:
+        pool = None
+        _worker_init(*args)
+        results = map(_worker_episode, jobs)
+    eps: list[Episode] = []
+    try:
+        for (name, _), ep in zip(jobs, results, strict=True):
+            eps.append(ep)
             bar.update(1)
             bar.set_postfix(task=name, success=sum(e.success for e in eps))
-        write_demos(Path(out) / f"{name}.hdf5", eps,
-                    {"suite": suite, "task": name, "ood": ood, "noise": noise, "hold": hold,
-                     "env_args": {"suite": suite, "task": name, "ood": ood}})
-        summary["tasks"][name] = {"episodes": episodes, "success": sum(e.success for e in eps)}
-        if cams is not None:
-            cams.close()
-        env.close()
-    bar.close()
+            if len(eps) == episodes:
+                write_demos(Path(out) / f"{name}.hdf5", eps,
+                            {"suite": suite, "task": name, "ood": ood, "noise": noise,
+                             "hold": hold, "env_args": {"suite": suite, "task": name, "ood": ood}})
+                summary["tasks"][name] = {"episodes": episodes,
+                                          "success": sum(e.success for e in eps)}
+                eps = []
+    finally:
+        if pool is not None:
+            pool.terminate()
+        _worker_close()
+        bar.close()
     return summary
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(make_env: Callable[[str], Any], noise: float, render: bool, hold: int) -> None:
+    _WORKER.update(make_env=make_env, noise=noise, render=render, hold=hold, task=None)
+
+
+def _worker_close() -> None:
+    cams, env = _WORKER.pop("cams", None), _WORKER.pop("env", None)
+    if cams is not None:
+        cams.close()
+    if env is not None:
+        env.close()
+    _WORKER["task"] = None
+
+
+def _worker_episode(job: tuple[str, int]) -> Episode:
+    """One expert episode of (task, seed); the process keeps one env (that of its last task)."""
+    name, s = job
+    w = _WORKER
+    if w["task"] != name:
+        _worker_close()
+        w["env"] = w["make_env"](name)
+        w["cams"] = w["env"].cameras() if w["render"] else None
+        w["task"] = name
+    return run_expert_episode(w["env"], s, noise=w["noise"], render=w["cams"], hold=w["hold"])

@@ -49,10 +49,12 @@ class Cameras:
     """Renders the named cameras of one model: `render(data) -> {name: CameraView}`."""
 
     def __init__(self, model: Any, names: tuple[str, ...], width: int = 224,
-                 height: int = 224, upright: tuple[str, ...] = ()) -> None:
+                 height: int = 224, upright: tuple[str, ...] = (),
+                 hidden_groups: tuple[int, ...] = ()) -> None:
         """`upright`: cameras whose image comes out upside down (Meta-World's corner cameras);
         their images are turned 180 degrees and their pose turned with them, so K and
-        cam_to_world still describe the returned pixels."""
+        cam_to_world still describe the returned pixels. `hidden_groups`: geom groups not drawn
+        (robosuite's collision geoms are group 0, its visual meshes group 1)."""
         for n in names:
             if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, n) < 0:
                 raise ValueError(f"no camera named {n!r} in the model")
@@ -64,24 +66,27 @@ class Cameras:
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         self.k = {n: intrinsics(float(model.camera(n).fovy[0]), width, height) for n in names}
         self.upright = set(upright)
+        self.option = mujoco.MjvOption()
+        for g in hidden_groups:
+            self.option.geomgroup[g] = 0
 
     def render(self, data: Any, depth: bool = True, segmentation: bool = True
                ) -> dict[str, CameraView]:
         out = {}
         r = self.renderer
         for name in self.names:
-            r.update_scene(data, camera=name)
+            r.update_scene(data, camera=name, scene_option=self.option)
             rgb = r.render().copy()
             d = s = None
             if depth:
                 r.enable_depth_rendering()
-                r.update_scene(data, camera=name)
+                r.update_scene(data, camera=name, scene_option=self.option)
                 d = r.render().astype(np.float32)
                 r.disable_depth_rendering()
                 d[d >= self.model.vis.map.zfar * self.model.stat.extent * 0.99] = 0.0
             if segmentation:
                 r.enable_segmentation_rendering()
-                r.update_scene(data, camera=name)
+                r.update_scene(data, camera=name, scene_option=self.option)
                 seg = r.render()
                 r.disable_segmentation_rendering()
                 geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)

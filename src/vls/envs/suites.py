@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-SUITES = ("tabletop", "metaworld")
+SUITES = ("tabletop", "metaworld", "libero-spatial", "libero-object", "libero-goal", "libero-10")
 
 
 @dataclass(frozen=True)
@@ -46,4 +46,21 @@ def get_suite(name: str) -> Suite:
         return Suite(name, TASKS, OOD_KINDS, MetaWorldEnv, eef_gain=0.72,
                      workspace=((-0.5, 0.4, 0.033), (0.5, 1.0, 0.455)),
                      tcp_offset=(0.0, 0.0, -0.045))
+    if name.startswith("libero-") and name in SUITES:
+        from functools import partial
+
+        from vls.envs.libero.tasks import OOD_KINDS as LIBERO_OOD
+        from vls.envs.libero.tasks import suite_tasks
+
+        # OSC_POSE: a[:3] moves the controller's target by 0.05 m per unit (the arm follows
+        # with a lag; eef_gain not fitted yet); state[:3] is the grip site (the tcp)
+        return Suite(name, suite_tasks(name), LIBERO_OOD, partial(_libero_env, name),
+                     step_m=0.05)
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
+
+
+def _libero_env(suite: str, task: str, ood: str = "none"):
+    """A picklable (suite, task, ood) -> LiberoEnv (for worker processes)."""
+    from vls.envs.libero.env import LiberoEnv
+
+    return LiberoEnv(suite, task, ood)

@@ -1,0 +1,61 @@
+"""A LIBERO scene as grounding sees it: calibrated views, object labels, ground truth.
+
+Labels are LIBERO's instance names with spaces ("akita black bowl 1", "plate 1", "wooden
+cabinet 1"): scenes hold several objects of one kind, and the BDDL goal names instances. Every
+visual geom (robosuite's group 1, what the cameras draw) of an object's or fixture's body tree
+carries its label; the robot, table, walls and floor are unlabelled.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from vls.envs.geometry import bounding_box, surface_distance
+from vls.envs.rendering import Cameras
+from vls.grounding.camera import RGBDFrame
+
+VISUAL_GROUP = 1
+
+
+def label(name: str) -> str:
+    return name.replace("_", " ")
+
+
+def object_labels(env: Any) -> dict[int, str]:
+    """Visual geom id -> label of the object or fixture whose body tree holds it."""
+    m, raw = env.model, env.raw
+    roots = {m.body(o.root_body).id: label(n)
+             for n, o in {**raw.objects_dict, **raw.fixtures_dict}.items()}
+    out = {}
+    for g in range(m.ngeom):
+        if m.geom_group[g] != VISUAL_GROUP:
+            continue
+        b = int(m.geom_bodyid[g])
+        while b and b not in roots:
+            b = int(m.body_parentid[b])
+        if b in roots:
+            out[g] = roots[b]
+    return out
+
+
+def present(env: Any) -> list[str]:
+    """The labels of the scene's objects and fixtures, in the BDDL order."""
+    return [label(n) for n in (*env.raw.objects_dict, *env.raw.fixtures_dict)]
+
+
+def frames(env: Any, cameras: Cameras) -> list[RGBDFrame]:
+    """The cameras' views now, as grounding's calibrated RGB-D frames (with segmentation)."""
+    return [RGBDFrame(v.rgb, v.depth, v.intrinsics, v.cam_to_world, v.segmentation, v.name)
+            for v in cameras.render(env.data).values()]
+
+
+def ground_truth(env: Any, name: str) -> tuple[np.ndarray, Any]:
+    """The object's reference centre (centre of its visual geoms' bounding box, metres) and a
+    function `points [N, 3] -> [N]` distance to their surface."""
+    geoms = [g for g, lab in object_labels(env).items() if lab == name]
+    if not geoms:
+        raise KeyError(f"no object labelled {name!r}")
+    lo, hi = bounding_box(env.model, env.data, geoms)
+    return 0.5 * (lo + hi), lambda p: surface_distance(env.model, env.data, geoms, p)
