@@ -58,3 +58,7 @@ def test_text_output_and_clear_errors(served_port, capsys):
     assert "dynaguide" in capsys.readouterr().err
     assert main(["serve", "--policy", "no-such-policy"]) == 1
     assert "--policy 'no-such-policy'" in capsys.readouterr().err
+    assert main(["serve", "--policy", POLICY, "--workspace", "0,0,0,1,1"]) == 1
+    assert "expected six numbers" in capsys.readouterr().err
+    assert main(["serve", "--policy", POLICY, "--workspace", "0,0,0,1,1,-1"]) == 1
+    assert "low < high" in capsys.readouterr().err

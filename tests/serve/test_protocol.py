@@ -65,3 +65,14 @@ def test_bad_frames_raise_protocol_errors(frame, message):
 def test_invalid_observations_say_what_is_wrong(obs, message):
     with pytest.raises(ProtocolError, match=message):
         parse(obs, S)
+
+
+def test_a_frame_s_list_and_map_entries_are_capped_in_all():
+    # 3000 lists of 41 numbers: each list is small, together 123 000 entries (> MAX_ELEMENTS);
+    # nested lists decode slowly, so the frame is refused while it is being decoded
+    frame = msgpack.packb({"state": [[0.0] * S] * 3000})
+    with pytest.raises(ProtocolError, match="more than 100000 list / map entries"):
+        decode(frame)
+    assert decode(msgpack.packb({"state": [[0.0] * S] * 8}))["state"][7] == [0.0] * S
+    with pytest.raises(ProtocolError, match="0 < m <= 1024"):
+        parse(ok_obs(state=np.zeros((1025, S))), S)

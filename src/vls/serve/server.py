@@ -49,6 +49,7 @@ class PolicyServer:
         self.clients = 0
         self.served = 0  # responses sent, all connections (for tests and logs)
         self.cancelled = 0  # requests whose connection closed before their response
+        self.ws_server: ws_server.Server | None = None  # while serving (tests, logs)
 
     @classmethod
     def from_config(cls, config: ServeConfig) -> PolicyServer:
@@ -70,6 +71,7 @@ class PolicyServer:
                                    max_size=c.max_message_bytes, max_queue=c.max_queue,
                                    origins=[None, *c.allowed_origins],
                                    process_request=self._admit) as server:
+            self.ws_server = server
             bound = server.sockets[0].getsockname()[1]
             log.info("serving %s on ws://%s:%d", self.metadata["method"], host, bound)
             if ready is not None:
