@@ -79,9 +79,10 @@ class Session:
             try:
                 out, self.clipped = self.engine.checked_actions(np.stack(actions))
             except ActionRefused as e:  # the episode ends here; the next request starts one
-                chunk = getattr(self.runner, "chunk_index", None)
-                self.refused = f"episode {self.episode}" + (
-                    f", chunk {chunk - 1}" if chunk else "") + f": {e}"
+                where = f"episode {self.episode}"
+                if isinstance(self.runner, VLSController):
+                    where += f", chunk {self.runner.chunk_index - 1}"
+                self.refused = f"{where}: {e}"
                 self.runner, self.sent = None, 0
                 raise ActionRefused(self.refused) from None
             self.sent = len(out)
