@@ -152,3 +152,13 @@ def test_cli_tasks_json():
     assert out["tasks"][0] == {"name": SPATIAL, "group": "libero_spatial",
                                "instructions": [suite_tasks("libero-spatial")[SPATIAL]
                                                 .instructions[0]]}
+
+
+def test_expert_episode_succeeds_and_records(env):
+    from vls.envs.demos import run_expert_episode
+
+    ep = run_expert_episode(env, seed=0)
+    assert ep.success and ep.dones[-1] == 1 and ep.dones[:-1].sum() == 0
+    assert ep.actions.shape == (len(ep.actions), 7) and np.abs(ep.actions).max() <= 1.0
+    assert ep.obs["state"].shape == (len(ep.actions), env.observation_space.shape[0])
+    assert ep.layout == {"init_state": 0, "folder": "libero_spatial"}

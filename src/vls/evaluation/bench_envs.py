@@ -71,7 +71,13 @@ def success(suite_name: str, episodes: int, progress: bool = False,
     return table
 
 
-SPEED_TASK = {"tabletop": "lift-red", "metaworld": "pick-place"}
+SPEED_TASK = {"tabletop": "lift-red", "metaworld": "pick-place",
+              "libero-spatial": "pick-up-the-black-bowl-between-the-plate-and-the-ramekin-and-"
+                                "place-it-on-the-plate",
+              "libero-object": "pick-up-the-alphabet-soup-and-place-it-in-the-basket",
+              "libero-goal": "put-the-bowl-on-the-plate",
+              "libero-10": "living-room-scene2-put-both-the-alphabet-soup-and-the-tomato-sauce-"
+                           "in-the-basket"}
 
 
 def run(episodes: int = 20, progress: bool = False, suites: tuple[str, ...] = ("tabletop",
