@@ -194,7 +194,8 @@ class Expert:
                 outer = rim + side * 0.045
                 probe = np.array([[*outer, z], [*outer, z + 0.04], [*rim, z + 0.08],
                                   [*(rim - side * 0.045), z + 0.06]])
-                room = s.clearance(probe, obj)
+                # a quarter turn of the hand costs reach: take it only for 1 cm more room
+                room = s.clearance(probe, obj) - (0.01 if turn else 0.0)
                 if best is None or room > best[0]:
                     best = (room, rim, self.yaw + turn)
         _, rim, yaw = best
@@ -225,19 +226,26 @@ class Expert:
         grasp, self.yaw = self._grasp(obj)
         self.grip = OPEN
         above = grasp + [0, 0, 0.10]
-        yield from self.move(above, budget=100)
-        yield from self.move(grasp, speed=0.5, tol=0.005, budget=60)
+        yield from self.move(above, tol=0.02, budget=60)
+        yield from self.move(grasp, speed=0.5, tol=0.005, budget=50)
         yield from self.hold(CLOSE, 12)
         lo, _ = s.box(obj)
         below = s.hand()[2] - lo[2]  # the object's bottom under the grip site
-        offset = s.pos(obj)[:2] - s.hand()[:2]
         xy, surface = self._place_target(target, kind)
-        top = surface if target in self.env.raw.object_sites_dict else s.box(target)[1][2]
+        sites, raw = self.env.raw.object_sites_dict, self.env.raw
+        holder = sites[target].parent_name if target in sites else target  # basket, cabinet
+        top = s.box(holder)[1][2] if holder in {**raw.objects_dict, **raw.fixtures_dict} \
+            else surface
         clear = max(surface, float(top)) + 0.05 + below
         lift = max(clear, s.hand()[2] + 0.08)
-        yield from self.move(np.array([*s.hand()[:2], lift]), budget=60)
-        goal = np.array([*(xy - offset), lift])
-        yield from self.move(goal, budget=120)
+        yield from self.move(np.array([*s.hand()[:2], lift]), tol=0.015, budget=60)
+        offset = s.pos(obj)[:2] - s.hand()[:2]  # measured once lifted: after any slip
+
+        def over() -> np.ndarray:
+            return np.array([*(xy - (s.pos(obj)[:2] - s.hand()[:2])), lift])
+
+        yield from self.move(over, budget=120)
+        offset = s.pos(obj)[:2] - s.hand()[:2]
         yield from self.move(np.array([*(xy - offset), surface + below + 0.02]), speed=0.5,
                              budget=60)
         yield from self.hold(OPEN, 10)
