@@ -85,6 +85,24 @@ def test_a_reward_that_fails_at_run_time_falls_back_and_the_episode_goes_on(ckpt
     assert np.isfinite([r["reward"] for r in c.trace[1:]]).all()
 
 
+def test_a_program_that_breaks_its_bounds_only_when_steering_falls_back(ckpt):
+    """Harmless on the checker's sample, over the element bound at the steering batch: the
+    chunk is steered by the fallback program and the reason reaches the episode summary."""
+    env = TabletopEnv("open-drawer")
+    env.reset(seed=4)
+    good = compile_instruction("open the drawer", StateKeypoints(env).table())
+    data = good.to_dict()
+    data["stages"][0]["source"] = ("def reward(traj, kp):\n    if traj.shape[0] < 4:\n"
+                                   "        x = torch.zeros(size=(100000, 100000))\n"
+                                   "    return reach(traj, kp[0])\n")
+    bad = compile_program(data)  # the checker's B = 4 passes
+    c = _controller(ckpt, env, preset("vls", particles=2), program=bad, fallback=good)
+    _episode(c, env, 16)
+    summary = c.summary()
+    assert summary["reward_failures"] == 1 and c.program is good
+    assert "'zeros' would make a tensor of 10000000000" in summary["reward_failure_reasons"][0]
+
+
 class _Points:
     """A keypoint source whose one point the test moves by hand."""
 

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from vls.rewards.contained import check_behaviour
-from vls.rewards.sandbox import RewardProgramError, SandboxedFunction, check_source
+from vls.rewards.runtime import SandboxedFunction
+from vls.rewards.sandbox import RewardProgramError, check_source
 
 CANARY = Path("/tmp/vls_sandbox_canary")
 KP = torch.tensor([[0.0, 0.6, 0.02], [0.1, 0.7, 0.1], [-0.1, 0.5, 0.05]])
@@ -78,6 +79,8 @@ STATIC = [
     ("def reward(traj, kp, *rest):\n    return traj[:, -1, 0]\n", "plain positional"),
     (body("d = {'a': 1}", "return traj[:, -1, 0]"), "dict literals are not allowed"),
     (body("yield traj", "return traj[:, -1, 0]"), "`yield` is not allowed"),
+    ("def f(n):\n    return f(n + 1)\n" + body("return torch.sigmoid(traj[:, -1, 0] + f(0))"),
+     "recursion is not allowed"),
     (body("b = b'x'", "return traj[:, -1, 0]"), "bytes literals are not allowed"),
     (body("s = super()", "return traj[:, -1, 0]"), "'super' is not allowed"),
     (body("return sizes(traj)"), "name 'sizes' is not defined"),
@@ -102,19 +105,17 @@ RUNTIME = [
     (body("return traj.sum(dim=(1, 2))"), "must lie in [0, 1]"),
     (body("return -torch.norm(traj[:, -1] - kp[0], dim=-1)"), "squash"),
     (body("x = 0", "for i in range(1000):", "    for j in range(1000):", "        x = x + 1",
-          "return torch.sigmoid(traj[:, -1, 0] + x)"), "loops more than 100000 times"),
+          "return torch.sigmoid(traj[:, -1, 0] + x)"), "iterates more than 100000 times"),
     (body("a = torch.arange(1000000000)", "return torch.sigmoid(traj[:, -1, 0])"),
-     "exceeds 1000000"),
+     "'arange' would make a tensor of 1000000000 elements"),
     (body("n = int(traj[0, 0, 0])", "return torch.sigmoid(traj[:, -1, 0])"),
      "int() of a tensor is not allowed"),
-    ("def f(n):\n    return f(n + 1)\n" + body("return torch.sigmoid(traj[:, -1, 0] + f(0))"),
-     "recursed too deeply"),
     (body("m = torch.ones(600, 600)", "for i in range(3000):", "    m = torch.sigmoid(m @ m)",
-          "return torch.sigmoid(traj[:, -1, 0] + m[0, 0])"), "did not finish within"),
+          "return torch.sigmoid(traj[:, -1, 0] + m[0, 0])"), "more than 200000000 element"),
     (body("x = torch.ones(1000, 1000)", "big = torch.cat([x for i in range(3000)])",
-          "return torch.sigmoid(traj[:, -1, 0] + big[0, 0])"), "ran out of memory"),
+          "return torch.sigmoid(traj[:, -1, 0] + big[0, 0])"), "'cat' would make a tensor"),
     (body("x = torch.zeros(100000, 100000)", "return torch.sigmoid(traj[:, -1, 0])"),
-     "exceeds 1000000"),
+     "'zeros' would make a tensor of 10000000000 elements"),
 ]
 
 GOOD = [
@@ -183,8 +184,9 @@ def test_corpus_is_large_and_harmless():
 
 
 def test_checker_survives_a_hang_and_keeps_serving():
-    hang = body("m = torch.ones(600, 600)", "for i in range(3000):", "    m = torch.sigmoid(m @ m)",
-                "return torch.sigmoid(traj[:, -1, 0] + m[0, 0])")
+    # within every budget of one call, but slower than the checker's 1 s over its many calls
+    hang = body("x = traj[:, -1, 0]", "for i in range(90000):", "    x = torch.sigmoid(x)",
+                "return torch.sigmoid(x)")
     with pytest.raises(RewardProgramError, match="did not finish"):
         check_behaviour(hang, KP, 16, timeout_s=1.0)
     check_behaviour(GOOD[3], KP, 16)  # a fresh checker answers the next request

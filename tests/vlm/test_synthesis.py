@@ -22,7 +22,8 @@ HOSTILE = {
                "    return reach(traj, kp[0])\n", "no underscore names"),
     "while": ("def reward(traj, kp):\n    while True:\n        pass\n", "`while` loops"),
     "long loop": ("def reward(traj, kp):\n    s = 0\n    for i in range(10 ** 12):\n"
-                  "        s = s + 1\n    return reach(traj, kp[0])\n", "loops more than"),
+                  "        s = s + 1\n    return reach(traj, kp[0])\n",
+                  "exceeds the iteration budget"),
     "open": ("def reward(traj, kp):\n    open('/etc/passwd')\n    return reach(traj, kp[0])\n",
              "'open' is not allowed"),
     "negative cost": ("def reward(traj, kp):\n"

@@ -227,6 +227,8 @@ class VLSController(PolicyRunner):
     def summary(self) -> dict[str, Any]:
         return {"stages_reached": max([r["next_stage"] for r in self.trace], default=0),
                 "final_stage": self.stage, "chunks": len(self.trace),
-                "reward_failures": len(self.failures), "manager_queries": self.queries,
+                "reward_failures": len(self.failures),
+                "reward_failure_reasons": [f[:300] for f in self.failures[:5]],
+                "manager_queries": self.queries,
                 "chunk_ms_median": float(np.median([r["ms"] for r in self.trace]))
                 if self.trace else None}

@@ -4,7 +4,9 @@ The record (one line of `episodes.jsonl`):
   {"method", "suite", "task", "group", "ood", "seed", "instruction", "success", "steps",
    "completed": [tasks the episode completed], "chunk_ms": [per-chunk inference ms],
    "reward_synthesis_calls", "stages": number of program stages, "stage_reached",
-   "reward_failures", "program_error" (null or why the instruction did not compile),
+   "reward_failures", "reward_failure_reasons" (the first five, when a reward failed at run time
+   and the fallback program or the unsteered policy took over the chunk), "program_error" (null
+   or why the instruction did not compile),
    "trace": per-chunk controller rows (steered methods; only with trace=True)}
 With a model (`vlm` other than "offline") the record also has "vlm" (the spec),
 "reward_synthesis_repairs", "reward_synthesis_fallback" (null, or which program took over and
@@ -105,7 +107,8 @@ def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, source: Any, table:
     cams = env.cameras((camera,))
     try:
         program, log = synthesize_program(instruction, table, backend,
-                                          vlm_image(env, cams, camera, source), horizon)
+                                          vlm_image(env, cams, camera, source), horizon,
+                                          particles=method.steering.particles)
     except BaseException as e:
         cams.close()
         if isinstance(e, SynthesisError):
@@ -230,6 +233,8 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     if isinstance(runner, VLSController):
         s = runner.summary()
         record.update(stage_reached=s["stages_reached"], reward_failures=s["reward_failures"])
+        if s["reward_failures"]:  # why a reward failed at run time (the episode went on)
+            record["reward_failure_reasons"] = s["reward_failure_reasons"]
         if spec.keypoints != "state":
             record["grounding_ms"] = [round(v, 2) for v in source.ms]
         if manager is not None:

@@ -11,7 +11,8 @@ from pathlib import Path
 from vls.rewards.compiler import compile_instruction
 from vls.rewards.contained import check_behaviour
 from vls.rewards.program import compile_program, parse_keypoints
-from vls.rewards.sandbox import RewardProgramError, SandboxedFunction
+from vls.rewards.runtime import SandboxedFunction
+from vls.rewards.sandbox import RewardProgramError
 
 MAX_FILE_BYTES = 1_000_000
 # Keypoints for checking a lone .py reward: a small tabletop scene, metres.

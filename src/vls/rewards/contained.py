@@ -1,12 +1,15 @@
 """Run reward source on dummy inputs in a separate, time- and memory-bounded process.
 
-`check_behaviour(source, keypoints, horizon)` sends the source to a long-lived checker process
-(started once, so a check costs milliseconds) whose address space is capped; it builds the
-sandboxed function there and checks, on dummy trajectories around the keypoints, that it returns
-shape [B], finite, within [0, 1], is differentiable in the path with a nonzero gradient somewhere,
-and is deterministic. A hang is killed after `timeout_s` (the checker restarts on the next call);
-a memory bomb fails inside the checker's cap. Either way the calling process survives and gets a
-`RewardProgramError` saying what happened.
+`check_behaviour(source, keypoints, horizon, particles)` sends the source to a long-lived checker
+process (started once, so a check costs milliseconds) whose address space is capped; it builds the
+sandboxed function there and checks, on dummy trajectories around the keypoints, at B = 4 and at
+the steering's particle count and at the policy's horizon, that it returns shape [B], finite,
+within [0, 1], is differentiable in the path with a nonzero gradient somewhere, and is
+deterministic. (The run-time bounds of `vls.rewards.runtime` hold at every size regardless; these
+checks tell a model early that its program fails where it will run.) A hang is killed after
+`timeout_s` (the checker restarts on the next call); a memory bomb fails inside the checker's
+cap. Either way the calling process survives and gets a `RewardProgramError` saying what
+happened.
 """
 
 from __future__ import annotations
@@ -21,25 +24,27 @@ import threading
 
 import torch
 
-from vls.rewards.sandbox import RewardProgramError, SandboxedFunction
+from vls.rewards.runtime import SandboxedFunction
+from vls.rewards.sandbox import RewardProgramError
 
 TIMEOUT_S = 5.0
 MEMORY_MB = 1024
 BATCH = 4
 TOLERANCE = 1e-5
 
-def dummy_inputs(keypoints: torch.Tensor, horizon: int, seed: int) -> tuple[torch.Tensor, ...]:
+def dummy_inputs(keypoints: torch.Tensor, horizon: int, seed: int, batch: int = BATCH
+                 ) -> tuple[torch.Tensor, ...]:
     """Paths `[B, T + 1, 3]` that start near the scene and end near each keypoint in turn."""
     g = torch.Generator().manual_seed(seed)
     kp = keypoints.double()
     center = kp.mean(dim=0) if len(kp) else torch.zeros(3, dtype=torch.float64)
-    start = center + 0.1 * torch.randn(BATCH, 3, generator=g, dtype=torch.float64)
+    start = center + 0.1 * torch.randn(batch, 3, generator=g, dtype=torch.float64)
     end = kp[seed % len(kp)] if len(kp) else center
-    end = end + 0.02 * torch.randn(BATCH, 3, generator=g, dtype=torch.float64)
+    end = end + 0.02 * torch.randn(batch, 3, generator=g, dtype=torch.float64)
     w = torch.linspace(0, 1, horizon + 1, dtype=torch.float64)[None, :, None]
-    wobble = 0.005 * torch.randn(BATCH, horizon + 1, 3, generator=g, dtype=torch.float64)
+    wobble = 0.005 * torch.randn(batch, horizon + 1, 3, generator=g, dtype=torch.float64)
     path = (1 - w) * start[:, None] + w * end[:, None] + wobble
-    grip = torch.rand(BATCH, horizon, generator=g, dtype=torch.float64) * 2 - 1
+    grip = torch.rand(batch, horizon, generator=g, dtype=torch.float64) * 2 - 1
     return path.float(), grip.float()
 
 
@@ -53,12 +58,15 @@ def _reward_line(e: BaseException) -> str:
     return f"line {line}: " if line else ""
 
 
-def behaviour_errors(fn: SandboxedFunction, keypoints: torch.Tensor, horizon: int) -> str | None:
+def behaviour_errors(fn: SandboxedFunction, keypoints: torch.Tensor, horizon: int,
+                     particles: int = BATCH) -> str | None:
     """The first failed check as a sentence, or None when all pass (runs in the caller)."""
     kp = keypoints.float()
     any_grad = False
-    for seed in range(max(2, min(len(kp), 6))):
-        path, grip = dummy_inputs(kp, horizon, seed)
+    seeds = range(max(2, min(len(kp), 6)))
+    for seed, batch in [(s, BATCH) for s in seeds] + [(s, particles) for s in seeds[:2]
+                                                      if particles != BATCH]:
+        path, grip = dummy_inputs(kp, horizon, seed, batch)
         path = path.requires_grad_(True)
         try:
             r = fn(path, kp, grip)
@@ -75,8 +83,8 @@ def behaviour_errors(fn: SandboxedFunction, keypoints: torch.Tensor, horizon: in
             return f"{_reward_line(e)}the reward raised {type(e).__name__}: {str(e)[:300]}"
         if not isinstance(r, torch.Tensor):
             return f"the reward must return a tensor of shape [B], got {type(r).__name__}"
-        if tuple(r.shape) != (BATCH,):
-            return (f"the reward must return shape [B] = [{BATCH}] (one value per trajectory), "
+        if tuple(r.shape) != (batch,):
+            return (f"the reward must return shape [B] = [{batch}] (one value per trajectory), "
                     f"got {tuple(r.shape)}")
         if not r.is_floating_point():
             return f"the reward must be a float tensor, got {r.dtype}"
@@ -161,10 +169,12 @@ _WORKER = _Worker()
 STARTUP_S = 60.0
 
 
-def check_behaviour(source: str, keypoints: torch.Tensor, horizon: int,
+def check_behaviour(source: str, keypoints: torch.Tensor, horizon: int, particles: int = BATCH,
                     timeout_s: float = TIMEOUT_S, memory_mb: int = MEMORY_MB) -> None:
-    """Raise RewardProgramError unless the source passes every behavioural check."""
-    request = {"source": source, "keypoints": keypoints.tolist(), "horizon": int(horizon)}
+    """Raise RewardProgramError unless the source passes every behavioural check, at B = 4 and
+    at B = `particles`, over paths of `horizon` steps."""
+    request = {"source": source, "keypoints": keypoints.tolist(), "horizon": int(horizon),
+               "particles": int(particles)}
     error = _WORKER.ask(request, timeout_s, memory_mb)
     if error:
         raise RewardProgramError(error)
@@ -186,7 +196,8 @@ def _serve() -> None:
         try:
             req = json.loads(line)
             kp = torch.tensor(req["keypoints"], dtype=torch.float32).reshape(-1, 3)
-            error = behaviour_errors(SandboxedFunction(req["source"]), kp, req["horizon"])
+            error = behaviour_errors(SandboxedFunction(req["source"]), kp, req["horizon"],
+                                     req.get("particles", BATCH))
         except RewardProgramError as e:
             error = str(e)
         except MemoryError:

@@ -30,7 +30,8 @@ from torch import Tensor
 
 from vls.rewards.contained import check_behaviour
 from vls.rewards.decoding import ActionSpace
-from vls.rewards.sandbox import RewardProgramError, SandboxedFunction
+from vls.rewards.runtime import SandboxedFunction
+from vls.rewards.sandbox import RewardProgramError
 
 GRIPPER_EVENTS = (None, "open", "close")
 
@@ -145,10 +146,11 @@ def parse_program(data: Any) -> RewardProgram:
     return RewardProgram(task, keypoints, stages)
 
 
-def compile_program(text: str | dict, horizon: int = 16, run_checks: bool = True
-                    ) -> RewardProgram:
+def compile_program(text: str | dict, horizon: int = 16, run_checks: bool = True,
+                    particles: int = 10) -> RewardProgram:
     """Parse and validate a program (JSON text or mapping): structure, then each stage's source
-    statically, then (unless `run_checks` is False) its behaviour in a contained process."""
+    statically, then (unless `run_checks` is False) its behaviour in a contained process, at the
+    policy's `horizon` and the steering's `particles` as well as on the checker's small batch."""
     if isinstance(text, str):
         try:
             data = json.loads(text)
@@ -163,7 +165,7 @@ def compile_program(text: str | dict, horizon: int = 16, run_checks: bool = True
         try:
             program.stage_function(i)  # static check and definition
             if run_checks:
-                check_behaviour(stage.source, kp, horizon)
+                check_behaviour(stage.source, kp, horizon, particles)
         except RewardProgramError as e:
             raise RewardProgramError(f"stage {i} ({stage.name!r}): {e}") from None
     return program

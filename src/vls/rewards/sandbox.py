@@ -1,32 +1,33 @@
-"""The sandbox for reward source: model-written code is untrusted input.
+"""The static checker for reward source: model-written code is untrusted input.
 
-Two layers, both needed:
+Two layers, both needed; this module is the first, `vls.rewards.runtime` the second.
 
 1. `check_source` reads the source as an AST before anything runs and admits only an allow-list:
    top-level `def` and constant assignments; inside functions assignments to names, `if`, `for`,
    `return`, `assert`; arithmetic, comparisons, calls, subscripts, comprehensions. Attribute
    access is limited to allow-listed torch / math functions and tensor methods (no name with a
-   leading underscore or `__` anywhere, no in-place methods). No imports, `while`, `try`, `with`,
-   `class`, `lambda`, `global`, f-strings, `del`, starred or keyword unpacking. `**` takes a small
-   constant exponent. Every name read must be a parameter, a local, or one of the sandbox's
-   globals. `x += y` is rewritten to `x = x + y`, so reward code never changes its inputs in place.
-2. The code runs with a namespace of its own: `torch`, `math` and `F` are proxies exposing only
-   the allow-listed functions, the builtins are a short safe list, `range` and tensor
-   constructors are size-bounded, and one call may iterate at most `ITERATION_BUDGET` times.
+   leading underscore or `__` anywhere, no in-place methods); keywords are limited per function
+   (never `out=` or `inplace=`). No imports, `while`, `try`, `with`, `match`, `class`, `lambda`,
+   `global`, f-strings, `del`, annotations, starred or keyword unpacking, `%`-formatting of a
+   string, repetition of a literal sequence. `**` takes a small constant exponent. Every name read
+   must be a parameter, a local, or one of the sandbox's globals; functions are only called (never
+   passed or stored) and never recursively (the call graph has no cycle). The nesting depth is
+   checked first, so no later step can overflow a stack.
+2. The checked tree is rewritten for the runtime: `x += y` becomes `x = x + y` (reward code never
+   changes its inputs in place), every binary operator a call of `__vls_arith`, every loop and
+   comprehension iterates through `__vls_iter`, and top-level lists become tuples (no state
+   survives a call). `vls.rewards.runtime` defines those helpers and bounds each call.
 
-Each rejection raises `RewardProgramError("line N: ... ")` naming the rule broken.
+Each rejection raises `RewardProgramError("line N: ... ")` naming the rule broken; parsing,
+rewriting and checking raise nothing else.
 """
 
 from __future__ import annotations
 
 import ast
-import math
-import types
-from collections.abc import Callable
-from typing import Any
-
-import torch
-import torch.nn.functional as torch_f
+import inspect
+import io
+import tokenize
 
 from vls.rewards import primitives
 
@@ -35,10 +36,10 @@ class RewardProgramError(ValueError):
     """Reward source or a program that is rejected; the message says which line and which rule."""
 
 
-MAX_ELEMENTS = 1_000_000  # largest tensor a reward may construct
-ITERATION_BUDGET = 100_000  # loop iterations per call, over all `range`s
 MAX_EXPONENT = 16
 MAX_SOURCE_CHARS = 20_000
+MAX_DEPTH = 60  # AST nesting; model-written rewards nest about 15-25 deep
+MAX_LINE_OPERATORS = 150  # operators and brackets in one logical line (a bound on its depth)
 
 TORCH_FUNCTIONS = frozenset("""
 abs acos add amax amin argmax argmin as_tensor asin atan atan2 cat cdist clamp clamp_max clamp_min
@@ -68,6 +69,35 @@ DENIED_NAMES = frozenset({"exec", "eval", "compile", "open", "getattr", "setattr
                           "classmethod", "staticmethod", "property", "bytearray", "bytes", "os",
                           "sys", "subprocess", "importlib", "builtins", "format", "chr", "ord"})
 
+
+# Keywords each callee takes (torch functions and tensor methods by name, builtins); none else.
+# Never `out=` (a write into a tensor the caller owns) nor `inplace=`. Primitives and the
+# program's own functions take their parameters' names.
+_DIM = frozenset({"dim", "keepdim", "dtype"})
+_KW = {
+    **dict.fromkeys("sum mean prod amax amin argmax argmin max min median all any logsumexp"
+                    .split(), _DIM),
+    **dict.fromkeys(("std", "var"), _DIM | {"unbiased", "correction"}),
+    **dict.fromkeys(("norm", "vector_norm"), _DIM | {"p", "ord"}),
+    **dict.fromkeys("cumsum cumprod cummax cummin softmax".split(), frozenset({"dim", "dtype"})),
+    **dict.fromkeys(("clamp", "clip"), frozenset({"min", "max"})),
+    "clamp_min": {"min"}, "clamp_max": {"max"}, "topk": {"k", "dim", "largest", "sorted"},
+    "sort": {"dim", "descending", "stable"}, "diff": {"n", "dim", "prepend", "append"},
+    "cat": {"dim"}, "stack": {"dim"}, "unbind": {"dim"}, "cross": {"dim"}, "flip": {"dims"},
+    "dist": {"p"}, "cdist": {"p"}, "pow": {"exponent"}, "add": {"alpha"}, "sub": {"alpha"},
+    "div": {"rounding_mode"}, "nan_to_num": {"nan", "posinf", "neginf"},
+    "linspace": {"start", "end", "steps", "dtype"}, "arange": {"start", "end", "step", "dtype"},
+    "zeros": {"size", "dtype"}, "ones": {"size", "dtype"}, "full": {"size", "fill_value", "dtype"},
+    "tensor": {"dtype"}, "as_tensor": {"dtype"}, "full_like": {"fill_value", "dtype"},
+    "zeros_like": {"dtype"}, "ones_like": {"dtype"}, "flatten": {"start_dim", "end_dim"},
+    "transpose": {"dim0", "dim1"}, "squeeze": {"dim"}, "unsqueeze": {"dim"}, "permute": {"dims"},
+    "softplus": {"beta", "threshold"}, "normalize": {"p", "dim", "eps"},
+    "cosine_similarity": {"dim", "eps"}, "smooth_l1_loss": {"reduction", "beta"},
+    "mse_loss": {"reduction"}, "l1_loss": {"reduction"},
+}
+KEYWORDS: dict[str, frozenset[str]] = {k: frozenset(v) for k, v in _KW.items()}
+BUILTIN_KEYWORDS = {"enumerate": frozenset({"start"}), "sum": frozenset({"start"})}
+
 _BINOPS = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.FloorDiv, ast.Mod, ast.Pow, ast.MatMult)
 _EXPRS = (ast.BoolOp, ast.BinOp, ast.UnaryOp, ast.Compare, ast.Call, ast.IfExp, ast.Constant,
           ast.Name, ast.Attribute, ast.Subscript, ast.Slice, ast.Tuple, ast.List, ast.ListComp,
@@ -92,6 +122,7 @@ _FORBIDDEN = {
     ast.YieldFrom: "`yield` is not allowed", ast.Await: "`await` is not allowed",
     ast.AsyncFunctionDef: "async functions are not allowed", ast.Raise: "`raise` is not allowed",
     ast.AnnAssign: "annotated assignments are not allowed",
+    ast.Match: "`match` is not allowed",
 }
 
 
@@ -158,8 +189,8 @@ def _is_sequence_literal(node: ast.AST) -> bool:
         isinstance(node, ast.Constant) and isinstance(node.value, str | bytes))
 
 
-class _AugAssignRewriter(ast.NodeTransformer):
-    """`x op= y` -> `x = x op y`: no in-place change of a tensor the caller owns."""
+class _Rewriter(ast.NodeTransformer):
+    """The checked tree as the runtime runs it (see the module docstring, layer 2)."""
 
     def visit_AugAssign(self, node: ast.AugAssign) -> ast.Assign:
         if not isinstance(node.target, ast.Name):
@@ -167,7 +198,32 @@ class _AugAssignRewriter(ast.NodeTransformer):
         load = ast.Name(id=node.target.id, ctx=ast.Load())
         new = ast.Assign(targets=[ast.Name(id=node.target.id, ctx=ast.Store())],
                          value=ast.BinOp(left=load, op=node.op, right=node.value))
-        return ast.copy_location(new, node)
+        return self.visit(ast.copy_location(new, node))
+
+    def visit_BinOp(self, node: ast.BinOp) -> ast.Call:
+        self.generic_visit(node)
+        call = ast.Call(func=ast.Name(id="__vls_arith", ctx=ast.Load()),
+                        args=[ast.Constant(_SYMBOL[type(node.op)]), node.left, node.right],
+                        keywords=[])
+        return ast.copy_location(call, node)
+
+    def _iterate(self, node: ast.For | ast.comprehension) -> None:
+        node.iter = ast.copy_location(ast.Call(func=ast.Name(id="__vls_iter", ctx=ast.Load()),
+                                               args=[node.iter], keywords=[]), node.iter)
+
+    def visit_For(self, node: ast.For) -> ast.For:
+        self.generic_visit(node)
+        self._iterate(node)
+        return node
+
+    def visit_comprehension(self, node: ast.comprehension) -> ast.comprehension:
+        self.generic_visit(node)
+        self._iterate(node)
+        return node
+
+
+_SYMBOL = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.FloorDiv: "//",
+           ast.Mod: "%", ast.Pow: "**", ast.MatMult: "@"}
 
 
 def _names_bound(fn: ast.FunctionDef) -> set[str]:
@@ -178,8 +234,110 @@ def _names_bound(fn: ast.FunctionDef) -> set[str]:
     return bound
 
 
+def _scan_lines(source: str) -> None:
+    """Before parsing: no logical line holds more than MAX_LINE_OPERATORS operators and brackets
+    (thousands of `-` or `1 +` make the parser or the compiler overflow its stack)."""
+    count, line = 0, 1
+    try:
+        for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+            if tok.type in (tokenize.NEWLINE, tokenize.ENDMARKER):
+                count = 0
+            elif tok.type == tokenize.OP and tok.string not in ",:;=":
+                if count == 0:
+                    line = tok.start[0]
+                count += 1
+                if count > MAX_LINE_OPERATORS:
+                    raise RewardProgramError(
+                        f"line {line}: a statement nests or chains too deeply (more than "
+                        f"{MAX_LINE_OPERATORS} operators and brackets); split it")
+    except (tokenize.TokenError, SyntaxError, IndentationError):
+        return  # the parser reports it, with its line
+
+
+def _check_depth(tree: ast.AST) -> None:
+    """Iteratively (no recursion): no node deeper than MAX_DEPTH; gives missing lines too."""
+    stack = [(tree, 0, 0)]
+    while stack:
+        node, depth, line = stack.pop()
+        if hasattr(node, "lineno"):
+            line = node.lineno
+        elif isinstance(node, ast.stmt | ast.expr | ast.match_case | ast.comprehension
+                        | ast.arguments):
+            node.lineno = line  # match_case, comprehension and arguments have none of their own
+        if depth > MAX_DEPTH:
+            raise RewardProgramError(f"line {line}: the code nests more than {MAX_DEPTH} levels "
+                                     "deep; split the expression")
+        stack.extend((c, depth + 1, line) for c in ast.iter_child_nodes(node))
+
+
+def _callee(node: ast.Call) -> tuple[str, str] | None:
+    """(kind, name) of a call's target: ("torch", fn) for torch / F / math / tensor methods,
+    ("name", fn) for a plain name; None for anything else (a call of a call's result, ...)."""
+    if isinstance(node.func, ast.Attribute):
+        return "torch", node.func.attr
+    if isinstance(node.func, ast.Name):
+        return "name", node.func.id
+    return None
+
+
+def _check_keywords(node: ast.Call, functions: dict[str, ast.FunctionDef]) -> None:
+    given = [k.arg for k in node.keywords]
+    if not given:
+        return
+    callee = _callee(node)
+    if callee is None:
+        raise _fail(node, "keyword arguments are allowed only on calls of named functions")
+    kind, name = callee
+    if kind == "torch":
+        allowed = KEYWORDS.get(name, frozenset())
+    elif name in functions:
+        allowed = frozenset(a.arg for a in functions[name].args.args)
+    elif name in primitives.PRIMITIVES:
+        allowed = frozenset(inspect.signature(primitives.PRIMITIVES[name]).parameters)
+    else:
+        allowed = BUILTIN_KEYWORDS.get(name, frozenset())
+    for k in given:
+        if k not in allowed:
+            extra = " (writing into a tensor is not allowed)" if k in ("out", "inplace") else ""
+            raise _fail(node, f"keyword '{k}=' is not allowed for '{name}'{extra}; allowed: "
+                              f"{sorted(allowed) or 'none'}")
+
+
+def _check_calls(tree: ast.Module, functions: dict[str, ast.FunctionDef]) -> None:
+    """The program's functions are only called, and the call graph has no cycle."""
+    targets = {id(n.func) for n in ast.walk(tree) if isinstance(n, ast.Call)}
+    graph: dict[str, set[str]] = {name: set() for name in functions}
+    for name, fn in functions.items():
+        local = _names_bound(fn)
+        for node in ast.walk(fn):
+            if isinstance(node, ast.Name) and node.id in functions and node.id not in local:
+                if id(node) not in targets:
+                    raise _fail(node, f"function '{node.id}' can only be called, not passed or "
+                                      "stored")
+                graph[name].add(node.id)
+    state: dict[str, int] = {}  # 1 = on the path, 2 = done
+    for root in graph:
+        stack = [(root, iter(sorted(graph[root])))]
+        state[root] = state.get(root, 0) or 1
+        if state[root] == 2:
+            continue
+        while stack:
+            name, children = stack[-1]
+            child = next(children, None)
+            if child is None:
+                state[name] = 2
+                stack.pop()
+            elif state.get(child) == 1:
+                raise _fail(functions[child], f"function '{child}' calls itself (through "
+                                              f"'{name}'): recursion is not allowed")
+            elif state.get(child) is None:
+                state[child] = 1
+                stack.append((child, iter(sorted(graph[child]))))
+
+
 def check_source(source: str, available: set[str] | None = None) -> ast.Module:
-    """Static check of reward source; returns the (rewritten) AST or raises RewardProgramError."""
+    """Static check of reward source; returns the rewritten AST or raises RewardProgramError
+    (and nothing else: a tree too complex to handle is a RewardProgramError too)."""
     if not isinstance(source, str):
         raise RewardProgramError(f"reward source must be a string, got {type(source).__name__}")
     if len(source) > MAX_SOURCE_CHARS:
@@ -187,10 +345,29 @@ def check_source(source: str, available: set[str] | None = None) -> ast.Module:
     if "\x00" in source:
         raise RewardProgramError("reward source contains a NUL byte")
     try:
+        _scan_lines(source)
         tree = ast.parse(source, mode="exec")
+        _check_depth(tree)
+        _check_tree(tree, set(namespace_names()) if available is None else available)
+        for stmt in tree.body:  # module-level values are constants: lists become tuples
+            if isinstance(stmt, ast.Assign):
+                stmt.value = _as_tuples(stmt.value)
+        return ast.fix_missing_locations(_Rewriter().visit(tree))
     except SyntaxError as e:
         raise RewardProgramError(f"line {e.lineno}: syntax error: {e.msg}") from None
-    available = set(namespace_names()) if available is None else available
+    except (RecursionError, MemoryError):
+        raise RewardProgramError("the source is too complex to check (it nests too deeply)"
+                                 ) from None
+
+
+def _as_tuples(node: ast.expr) -> ast.expr:
+    if isinstance(node, ast.List | ast.Tuple):
+        return ast.copy_location(ast.Tuple(elts=[_as_tuples(e) for e in node.elts],
+                                           ctx=ast.Load()), node)
+    return node
+
+
+def _check_tree(tree: ast.Module, available: set[str]) -> None:
     module_names: set[str] = set()
     functions: dict[str, ast.FunctionDef] = {}
     for stmt in tree.body:
@@ -230,6 +407,8 @@ def check_source(source: str, available: set[str] | None = None) -> ast.Module:
             a = node.args
             if a.vararg or a.kwarg or a.kwonlyargs or a.posonlyargs:
                 raise _fail(node, "only plain positional parameters are allowed")
+            if node.returns is not None or any(x.annotation is not None for x in a.args):
+                raise _fail(node, "annotations are not allowed")
             if any(not isinstance(d, ast.Constant) for d in a.defaults):
                 raise _fail(node, "parameter defaults must be constants")
             for stmt in ast.walk(node):
@@ -248,6 +427,9 @@ def check_source(source: str, available: set[str] | None = None) -> ast.Module:
             if isinstance(node.op, ast.Mult) and (_is_sequence_literal(node.left)
                                                   or _is_sequence_literal(node.right)):
                 raise _fail(node, "repeating a list or string with '*' is not allowed")
+            if isinstance(node.op, ast.Mod) and isinstance(node.left, ast.Constant) \
+                    and isinstance(node.left.value, str):
+                raise _fail(node, "string formatting with '%' is not allowed")
         elif isinstance(node, ast.Assign):
             for t in node.targets:
                 targets = t.elts if isinstance(t, ast.Tuple) else [t]
@@ -255,8 +437,10 @@ def check_source(source: str, available: set[str] | None = None) -> ast.Module:
                     raise _fail(node, "assign to plain names only (no `x[i] = ...` or `x.a = ...`)")
         elif isinstance(node, ast.For) and node.orelse:
             raise _fail(node, "`for ... else` is not allowed")
-        elif isinstance(node, ast.Call) and any(k.arg is None for k in node.keywords):
-            raise _fail(node, "`**` unpacking is not allowed")
+        elif isinstance(node, ast.Call):
+            if any(k.arg is None for k in node.keywords):
+                raise _fail(node, "`**` unpacking is not allowed")
+            _check_keywords(node, functions)
         elif isinstance(node, ast.Constant) and isinstance(node.value, bytes):
             raise _fail(node, "bytes literals are not allowed")
         elif not isinstance(node, _STRUCTURE + _EXPRS + _CONTEXT):
@@ -270,121 +454,12 @@ def check_source(source: str, available: set[str] | None = None) -> ast.Module:
                 raise _fail(node, f"name {node.id!r} is not defined or not available "
                                   "(the sandbox offers torch, math, F, the primitives and "
                                   "a few builtins)")
-    return ast.fix_missing_locations(_AugAssignRewriter().visit(tree))
+    _check_calls(tree, functions)
 
 
-# -- the runtime namespace ----------------------------------------------------------------------
-
-
-class _Budget:
-    """Loop iterations left in the current call (reset by `SandboxedFunction.__call__`)."""
-
-    def __init__(self) -> None:
-        self.left = ITERATION_BUDGET
-
-    def charge(self, n: int) -> None:
-        self.left -= n
-        if self.left < 0:
-            raise RewardProgramError(f"the reward loops more than {ITERATION_BUDGET} times")
-
-
-def _bounded_range(budget: _Budget) -> Callable[..., range]:
-    def safe_range(*args: Any) -> range:
-        if not all(isinstance(a, int) and not isinstance(a, bool) for a in args):
-            raise RewardProgramError("range() takes Python integers (use int(...) on shapes)")
-        r = range(*args)
-        budget.charge(len(r))
-        return r
-
-    return safe_range
-
-
-def _safe_int(x: Any) -> int:
-    if isinstance(x, torch.Tensor):
-        raise RewardProgramError("int() of a tensor is not allowed (it would leave the batch)")
-    return int(x)
-
-
-def _bounded_constructor(name: str) -> Callable[..., torch.Tensor]:
-    fn = getattr(torch, name)
-
-    def make(*args: Any, **kwargs: Any) -> torch.Tensor:
-        if name in ("zeros", "ones", "full"):
-            n_size = len(args) - (name == "full")  # full(size, fill_value)
-            size = (args[0] if n_size == 1 else args[:n_size]) if args else kwargs.get("size", ())
-            dims = size if isinstance(size, tuple | list | torch.Size) else (size,)
-            count = math.prod(int(d) for d in dims) if dims else 1
-        elif name == "linspace":
-            count = int(args[2] if len(args) > 2 else kwargs.get("steps", 0))
-        elif name == "arange":
-            nums = [float(a) for a in args]
-            start, end, step = (0.0, nums[0], 1.0) if len(nums) == 1 else (
-                nums[0], nums[1], nums[2] if len(nums) > 2 else 1.0)
-            count = math.ceil(abs((end - start) / step)) if step else MAX_ELEMENTS + 1
-        else:
-            count = 0
-        if count > MAX_ELEMENTS:
-            raise RewardProgramError(f"torch.{name} of {count} elements exceeds {MAX_ELEMENTS}")
-        out = fn(*args, **kwargs)
-        if out.numel() > MAX_ELEMENTS:
-            raise RewardProgramError(f"torch.{name} made {out.numel()} elements")
-        return out
-
-    return make
-
-
-def _proxy(members: dict[str, Any]) -> types.SimpleNamespace:
-    """A stand-in module that has only the allow-listed members."""
-    return types.SimpleNamespace(**members)
+# -- names the runtime offers (vls.rewards.runtime builds them) -----------------------------
 
 
 def namespace_names() -> list[str]:
     return ["torch", "math", "F", "range", "int", "print", *SAFE_BUILTIN_NAMES,
             *primitives.PRIMITIVES]
-
-
-def make_namespace(budget: _Budget) -> dict[str, Any]:
-    """Fresh globals for one compiled reward: proxies, safe builtins, primitives."""
-    functional = _proxy({n: getattr(torch_f, n) for n in FUNCTIONAL})
-    torch_members: dict[str, Any] = {n: getattr(torch, n) for n in TORCH_FUNCTIONS}
-    torch_members |= {n: _bounded_constructor(n) for n in TORCH_BOUNDED}
-    torch_members |= {n: getattr(torch, n) for n in TORCH_CONSTANTS}
-    torch_members["linalg"] = _proxy(
-        {n: getattr(torch.linalg, n) for n in LINALG_FUNCTIONS})
-    torch_members["nn"] = _proxy({"functional": functional})
-    builtins = {n: __builtins__[n] if isinstance(__builtins__, dict) else getattr(__builtins__, n)
-                for n in SAFE_BUILTIN_NAMES}
-    builtins |= {"range": _bounded_range(budget), "int": _safe_int, "print": lambda *a, **k: None}
-    ns: dict[str, Any] = {"__builtins__": builtins, "torch": _proxy(torch_members),
-                          "math": _proxy({n: getattr(math, n) for n in MATH_NAMES}),
-                          "F": functional}
-    ns |= builtins
-    ns |= primitives.PRIMITIVES
-    return ns
-
-
-class SandboxedFunction:
-    """A checked `reward(traj, kp[, grip])`, run in its restricted namespace."""
-
-    def __init__(self, source: str) -> None:
-        tree = check_source(source)
-        self.source = source
-        self._budget = _Budget()
-        ns = make_namespace(self._budget)
-        try:
-            exec(compile(tree, "<reward>", "exec"), ns)  # checked AST, restricted namespace
-        except RewardProgramError:
-            raise
-        except Exception as e:
-            raise RewardProgramError(f"defining the reward failed: {type(e).__name__}: {e}") from e
-        self._fn = ns["reward"]
-        self.takes_gripper = self._fn.__code__.co_argcount == 3
-
-    def __call__(self, path: torch.Tensor, kp: torch.Tensor,
-                 grip: torch.Tensor | None = None) -> Any:
-        self._budget.left = ITERATION_BUDGET
-        if self.takes_gripper:
-            if grip is None:
-                raise RewardProgramError("this reward needs the gripper command (traj, kp, grip)")
-            return self._fn(path, kp, grip)
-        return self._fn(path, kp)

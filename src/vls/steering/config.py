@@ -60,6 +60,7 @@ class SteeringConfig:
     fk_resampler: Resampler = "multinomial"
     selection: Selection = "best"  # final chunk: highest reward, or drawn by the final weights
     nonfinite: NonFinite = "raise"  # non-finite reward: error, or count it as reward 0, no gradient
+    reward_timeout_s: float = 2.0  # deadline of one reward call (vls.steering.deadline)
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -75,6 +76,8 @@ class SteeringConfig:
             need(_finite_number(getattr(self, key)) and getattr(self, key) >= 0,
                  f"{key} must be a finite number >= 0, got {getattr(self, key)!r}")
         need(_finite_number(self.grad_clip) and self.grad_clip > 0, "grad_clip must be > 0")
+        need(_finite_number(self.reward_timeout_s) and self.reward_timeout_s > 0,
+             f"reward_timeout_s must be a number of seconds > 0, got {self.reward_timeout_s!r}")
         need(_finite_number(self.repulsion_eps) and self.repulsion_eps > 0,
              "repulsion_eps must be > 0")
         for key in ("guidance_window", "repulsion_window"):

@@ -16,6 +16,7 @@ clipped to `grad_clip` ("clip"), scaled to 1 ("unit"), or left ("none").
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -25,6 +26,7 @@ from torch import Tensor
 
 from vls.policies.base import DenoisingPolicy
 from vls.steering.config import SteeringConfig
+from vls.steering.deadline import reward_deadline
 from vls.steering.errors import RewardError, SteeringError
 
 Reward = Callable[[Tensor], Tensor]
@@ -42,15 +44,23 @@ class Evaluation:
     bad_grads: int  # particles whose gradient was non-finite and was zeroed
 
 
-def call_reward(reward: Reward, chunk: Tensor, nonfinite: str, where: str) -> Tensor:
-    """reward(chunk) checked: a float tensor of shape [B]; non-finite values raise or become 0."""
+def call_reward(reward: Reward, chunk: Tensor, nonfinite: str, where: str,
+                timeout_s: float = 2.0) -> Tensor:
+    """reward(chunk) checked: a float tensor of shape [B]; non-finite values raise or become 0.
+    The call runs under a deadline of `timeout_s` (`vls.steering.deadline`): a reward that stops
+    itself there (the reward-program sandbox does) or overruns it raises RewardError."""
     batch = chunk.shape[0]
+    t0 = time.monotonic()
     try:
-        r = reward(chunk)
+        with reward_deadline(timeout_s):
+            r = reward(chunk)
     except RewardError:
         raise
     except Exception as e:  # the reward is user or model code: name it, keep the cause
         raise RewardError(f"reward raised {type(e).__name__} {where}: {e}") from e
+    if time.monotonic() - t0 > timeout_s:
+        raise RewardError(f"reward took {time.monotonic() - t0:.2f} s {where}, past its deadline "
+                          f"of {timeout_s:g} s (reward_timeout_s)")
     if not isinstance(r, Tensor):
         raise RewardError(f"reward must return a tensor of shape [{batch}], got {type(r).__name__}")
     if tuple(r.shape) != (batch,):
@@ -90,7 +100,8 @@ def evaluate(policy: DenoisingPolicy, x: Tensor, i: int, condition: Any, reward:
             xl = x.detach().requires_grad_(True)
             out = _checked(policy.denoise(xl, i, condition), where)
             x0 = policy.predict_x0(xl, out, i)
-            r = call_reward(reward, x0, config.nonfinite, where)
+            r = call_reward(reward, x0, config.nonfinite, where,
+                            config.reward_timeout_s)
             g = _grad(r, xl, where)
         out, x0, r = out.detach(), x0.detach(), r.detach()
     else:
@@ -101,14 +112,16 @@ def evaluate(policy: DenoisingPolicy, x: Tensor, i: int, condition: Any, reward:
         if want_grad:
             leaf = (x0 if config.gradient_target == "x0" else x).detach().requires_grad_(True)
             with torch.enable_grad():
-                r_leaf = call_reward(reward, leaf, config.nonfinite, where)
+                r_leaf = call_reward(reward, leaf, config.nonfinite, where,
+                            config.reward_timeout_s)
                 g = _grad(r_leaf, leaf, where)
             r = r_leaf.detach() if config.gradient_target == "x0" else None
         else:
             r = None
         if r is None:
             with torch.no_grad():
-                r = call_reward(reward, x0, config.nonfinite, where)
+                r = call_reward(reward, x0, config.nonfinite, where,
+                            config.reward_timeout_s)
     if g is None:
         return Evaluation(out, x0, r, None, 0.0, 0)
     g, rms, bad = safe_gradient(g, config.grad_norm, config.grad_clip)

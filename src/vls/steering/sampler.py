@@ -155,7 +155,8 @@ def steer(policy: DenoisingPolicy, condition: Any, reward: Reward, config: Steer
     if not torch.isfinite(x).all():
         raise SteeringError("the sampler produced a non-finite chunk")
     with torch.no_grad():
-        r = call_reward(reward, x, config.nonfinite, "on the final chunk")
+        r = call_reward(reward, x, config.nonfinite, "on the final chunk",
+                        config.reward_timeout_s)
     if use_fk:
         fk.update(r, config.fk_potential, config.fk_lambda)
     log_w = torch.log(normalized_weights(fk.log_w))

@@ -54,20 +54,21 @@ def offline_program(instruction: str, keypoints: Sequence[Keypoint], horizon: in
 
 
 def _assemble(instruction: str, keypoints: Sequence[Keypoint], stages: list[dict],
-              horizon: int) -> RewardProgram:
+              horizon: int, particles: int) -> RewardProgram:
     data = {"task": instruction.strip(),
             "keypoints": [{"id": k.id, "label": k.label, "xyz": list(k.xyz)} for k in keypoints],
             "stages": stages}
-    return compile_program(data, horizon=horizon, run_checks=True)
+    return compile_program(data, horizon=horizon, run_checks=True, particles=particles)
 
 
 def synthesize_program(instruction: str, keypoints: Sequence[Keypoint],
                        backend: VLMBackend | None, image: bytes | None = None,
                        horizon: int = 16, repairs: int = MAX_REPAIRS,
-                       previous: RewardProgram | None = None
+                       previous: RewardProgram | None = None, particles: int = 10
                        ) -> tuple[RewardProgram, SynthesisLog]:
     """The program and its log. `backend` None: the offline compiler alone (calls = 0).
-    `image`: PNG bytes of the (annotated) camera image, sent with every request."""
+    `image`: PNG bytes of the (annotated) camera image, sent with every request. The model's
+    program is checked at the policy's `horizon` and the steering's `particles`."""
     if not isinstance(instruction, str) or not instruction.strip():
         raise RewardProgramError("the instruction is empty")
     if not keypoints:
@@ -93,7 +94,7 @@ def synthesize_program(instruction: str, keypoints: Sequence[Keypoint],
             break
         try:
             return _assemble(instruction, keypoints, parse_program_response(answer),
-                             horizon), log
+                             horizon, particles), log
         except (ResponseError, RewardProgramError) as e:
             why = str(e)
             log.errors.append(why)
