@@ -9,7 +9,8 @@ import pytest
 from vls.cli import main
 
 FIELDS = {"base_b1_ms", "base_b16_ms", "steer_b16_ms", "steer_b16_full_ms",
-          "denoiser_calls_ratio", "overhead"}
+          "denoiser_calls_ratio", "overhead", "steer_b16_program_ms", "steer_b16_plain_ms",
+          "containment"}
 
 
 def test_bench_steering_json(capsys, tmp_path):
@@ -22,6 +23,8 @@ def test_bench_steering_json(capsys, tmp_path):
         assert all(row[k] > 0 for k in FIELDS)
         assert row["overhead"] == pytest.approx(
             row["steer_b16_ms"] / (row["base_b16_ms"] * row["denoiser_calls_ratio"]))
+        assert row["containment"] == pytest.approx(
+            row["steer_b16_program_ms"] / row["steer_b16_plain_ms"])
     assert out["ddim"]["denoiser_calls_ratio"] == 4.0  # MCMC 4 for diffusion
     assert out["flow"]["denoiser_calls_ratio"] == 1.0  # 1 for flow
     assert out["machine"]["cpus"] >= 1
