@@ -2,11 +2,15 @@
 
 A plan is read from the task's BDDL goal (`env.goal`), one skill per predicate:
   (on A B) / (in A region)   pick A, carry it over B's body or the region's site, lower, release
-  (open R) / (close R)       grasp the drawer's handle and slide it along its joint
-  (turnon S) / (turnoff S)   push the stove knob round with closed fingers
+  (open R)                   grasp the drawer's handle and slide it along its joint
+  (turnon S) / (turnoff S)   sweep closed fingers round the stove knob's axis against its bar
+  (close R)                  push a drawer in (level hand), or sweep a door shut round its hinge
+An (in A R) into a closed drawer opens it first; closing comes after the other predicates.
 Skills read object poses and sizes from the simulator (collision geoms' bounding boxes), never
 the images. Grasps: objects narrower than the open hand are taken across their narrow side from
-above; wider ones (bowls, plates) by the rim, one finger inside. Motion: a proportional
+above (slid along the long side when the hand's 20 cm wide body would hit a neighbour); wider
+ones (bowls, plates) by the rim, one finger inside, on the side with room for the hand at the
+grasp and at the place and within the arm's reach. Motion: a proportional
 controller on the grip site in world metres (OSC_POSE: a[:3] = 1 -> 5 cm), the hand kept
 pointing down at the grasp's yaw (a[3:6] = axis-angle error / 0.5 rad), speed capped near
 contact. A skill that runs past its step budget moves on; success is only the env's own check.
@@ -106,15 +110,27 @@ class Scene:
                                      for z in (lo[2], hi[2])]))
         return np.concatenate(out)
 
-    def clearance(self, points: np.ndarray, skip: str) -> float:
+    def clearance(self, points: np.ndarray, skip: str | tuple[str, ...]) -> float:
         """The smallest distance (metres) from the points to any other object's or fixture's
-        collision geoms."""
+        collision geoms; negative inside one. Mesh distances are unsigned and many objects are
+        hollow shells of boxes (cans, bottles): a point inside a mesh's bounding box, or inside
+        a movable object's bounding box, counts as inside, as deep as its distance to the box's
+        nearest face."""
         from vls.envs.geometry import surface_distance
 
         raw = self.env.raw
-        geoms = [g for n in (*raw.objects_dict, *raw.fixtures_dict) if n != skip
-                 for g in self.geoms(n)]
-        return float(surface_distance(self.m, self.d, geoms, points).min())
+        skip = (skip,) if isinstance(skip, str) else skip
+        names = [n for n in (*raw.objects_dict, *raw.fixtures_dict) if n not in skip]
+        geoms = [g for n in names for g in self.geoms(n)]
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        best = float(surface_distance(self.m, self.d, geoms, p).min())
+        boxes = [bounding_box(self.m, self.d, [g]) for g in geoms if self.m.geom_type[g] == 7]
+        boxes += [self.box(n) for n in names if n in raw.objects_dict]
+        for lo, hi in boxes:
+            depth = np.minimum(p - lo, hi - p).min(axis=1)
+            if (depth > 0).any():
+                best = min(best, -float(depth.max()))
+        return best
 
     def closing_dir(self) -> np.ndarray:
         """Unit xy direction along which the fingers close, now."""
@@ -127,7 +143,9 @@ class Expert:
 
     def __init__(self, env: Any, seed: int = 0) -> None:
         self.env, self.scene = env, Scene(env)
-        self.down = self.scene.hand_rot()  # the start orientation: pointing down
+        self.pointing_down = self.scene.hand_rot()  # the start orientation
+        self.down = self.pointing_down  # the orientation held (yaw aside); drawers: level
+        self.closing0 = self.scene.closing_dir()  # the fingers' closing direction at yaw 0
         self.yaw = 0.0
         self.grip = OPEN
         self.plan = self._skills()
@@ -161,31 +179,102 @@ class Expert:
 
     # -- skills ------------------------------------------------------------------------------
     def _skills(self) -> Iterator[np.ndarray]:
-        for pred in self.env.goal:
+        # Closing comes last (libero-10 lists "close the drawer" before "put the bowl in it")
+        goal = sorted(self.env.goal, key=lambda p: p[0].lower() == "close")
+        for pred in goal:
             kind = pred[0].lower()
             if kind in ("on", "in"):
+                if kind == "in" and self._closed_drawer(pred[2]):
+                    yield from self.open_drawer(pred[2])  # "open the drawer and put ... inside"
                 yield from self.pick_place(pred[1], pred[2], kind)
             elif kind in ("turnon", "turnoff"):
                 yield from self.turn(pred[1], on=kind == "turnon")
             elif kind == "open":
                 yield from self.open_drawer(pred[1])
+            elif kind == "close":
+                yield from self.close(pred[1])
             else:
                 raise NotImplementedError(f"no expert skill for {pred}")
 
-    def _grasp(self, obj: str) -> tuple[np.ndarray, float]:
-        """(grip-site target at the grasp, yaw of the hand) for picking `obj`."""
+    def _closed_drawer(self, region: str) -> bool:
+        """Whether `region` is a drawer's inside (a site that slides with a joint) that is not
+        open enough to take an object."""
+        site = self.env.raw.object_sites_dict.get(region)
+        if site is None or not getattr(site, "joints", None):
+            return False
+        s = self.scene
+        j = s.m.joint(site.joints[0])
+        if s.m.jnt_type[j.id] != 2:  # 2: slide
+            return False
+        props = self.env.raw.fixtures_dict[site.parent_name].object_properties["articulation"]
+        opened = float(np.mean(props["default_open_ranges"]))
+        q = float(s.d.qpos[s.m.jnt_qposadr[j.id]])
+        return abs(opened - q) > 0.5 * abs(opened)
+
+    def _hand_room(self, site: np.ndarray, closing: np.ndarray, skip: str | tuple[str, ...],
+                   fingers: bool = True) -> float:
+        """Clearance (metres) of the hand's collision box (+-10 cm along the closing direction,
+        3-12 cm above the grip site; measured on robosuite's Panda hand) and, with `fingers`,
+        of the two open fingers, for the grip site at `site` closing along `closing` (xy)."""
+        c = np.array([*closing, 0.0])
+        e = np.array([-closing[1], closing[0], 0.0])
+        pts = [site + u * c + v * e + [0, 0, w] for u in (-0.1, -0.05, 0.0, 0.05, 0.1)
+               for v in (-0.025, 0.035) for w in (0.04, 0.11)]
+        if fingers:
+            pts += [site + u * c + [0, 0, w] for u in (-0.05, 0.05) for w in (0.0, 0.04)]
+        return self.scene.clearance(np.array(pts), skip)
+
+    def _reach_cost(self, *hands: np.ndarray) -> float:
+        """Metres beyond comfortable reach (0.74 m in xy from the arm's base, where the Panda
+        still lowers a downward-pointing hand to the table) of the farthest grip-site xy."""
+        base = self.scene.d.body("robot0_base").xpos[:2]
+        return max(0.0, max(float(np.linalg.norm(h[:2] - base)) for h in hands) - 0.74)
+
+    def _grasp(self, obj: str, place_xy: np.ndarray | None = None,
+               place_z: float | None = None, target: str | None = None
+               ) -> tuple[np.ndarray, float]:
+        """(grip-site target at the grasp, yaw of the hand) for picking `obj` and carrying it
+        (its centre) to `place_xy` at grip height `place_z`: among the grasps, the one with room
+        for the hand (fingers, and the hand's 20 cm wide body, at the grasp and at the place) and
+        within reach of the arm."""
         s = self.scene
         lo, hi = s.box(obj)
         centre = 0.5 * (lo + hi)
         axis, narrow = s.narrow_axis(obj)
         height = hi[2] - lo[2]
-        if narrow <= HAND_OPEN_M:  # across the narrow side, from above
+
+        raw = self.env.raw
+        site = raw.object_sites_dict.get(target) if target else None
+        at_skip = (obj, *((target, site.parent_name) if site is not None else (target,)))
+
+        def at_place(hand: np.ndarray, z: float) -> np.ndarray:
+            if place_xy is None:
+                return hand
+            return np.array([*(place_xy + hand[:2] - centre[:2]),
+                             z if place_z is None else place_z + (z - lo[2])])
+
+        c = _rz(self.yaw)[:2, :2] @ self.closing0  # as the hand is commanded now
+        if narrow <= HAND_OPEN_M:  # across the narrow side, from above, sliding along the long
             z = max(hi[2] - min(0.03, 0.5 * height), lo[2] + FINGER_DOWN_M)
-            return np.array([centre[0], centre[1], z]), self._yaw_for(axis)
+            yaw = self._yaw_for(axis)
+            closing = _rz(yaw - self.yaw)[:2, :2] @ c
+            along = np.array([-axis[1], axis[0]])
+            length = float(np.ptp(s._vertices(obj)[:, :2] @ along))
+            half = max(0.0, 0.5 * length - 0.02)  # keep 2 cm of the object between the fingers
+            best = None
+            for u in sorted({0.0, *np.clip([-0.03, -0.015, 0.015, 0.03], -half, half)},
+                            key=abs):
+                hand = np.array([*(centre[:2] + u * along), z])
+                room = min(self._hand_room(hand, closing, obj),
+                           self._hand_room(at_place(hand, z), closing, at_skip, fingers=False))
+                score = min(room, 0.015) - 2.0 * self._reach_cost(hand, at_place(hand, z))
+                if best is None or score > best[0] + 1e-4:
+                    best = (score, hand)
+            return best[1], yaw
         # by the rim: the wall between the fingers, fingers closing radially, on the side with
-        # the most room for the outer finger and the hand (drawers, cabinets, neighbours)
+        # the most room for the outer finger and the hand (drawers, cabinets, neighbours), within
+        # reach at the grasp and at the place
         z = max(hi[2] - 0.02, lo[2] + FINGER_DOWN_M)
-        c = s.closing_dir()
         best = None
         for turn in (0.0, np.pi / 2):
             d = _rz(turn)[:2, :2] @ c
@@ -194,17 +283,22 @@ class Expert:
                 outer = rim + side * 0.045
                 probe = np.array([[*outer, z], [*outer, z + 0.04], [*rim, z + 0.08],
                                   [*(rim - side * 0.045), z + 0.06]])
-                # a quarter turn of the hand costs reach: take it only for 1 cm more room
-                room = s.clearance(probe, obj) - (0.01 if turn else 0.0)
-                if best is None or room > best[0]:
-                    best = (room, rim, self.yaw + turn)
+                hand = np.array([*rim, z])
+                room = min(s.clearance(probe, obj),
+                           self._hand_room(hand, side, obj, fingers=False),
+                           self._hand_room(at_place(hand, z), side, at_skip, fingers=False))
+                # a quarter turn of the hand costs reach: take it only for 1 cm more room;
+                # beyond 3 cm more room is no better
+                score = min(room, 0.03) - (0.01 if turn else 0.0) \
+                    - 2.0 * self._reach_cost(hand, at_place(hand, z))
+                if best is None or score > best[0]:
+                    best = (score, rim, self.yaw + turn)
         _, rim, yaw = best
         return np.array([rim[0], rim[1], z]), float((yaw + np.pi / 2) % np.pi - np.pi / 2)
 
     def _yaw_for(self, axis: np.ndarray) -> float:
         """The hand's yaw (relative to the start) that closes the fingers along `axis`."""
-        c = self.scene.closing_dir()
-        cur = np.arctan2(c[1], c[0]) - self.yaw
+        cur = np.arctan2(self.closing0[1], self.closing0[0])
         want = np.arctan2(axis[1], axis[0])
         d = (want - cur + np.pi / 2) % np.pi - np.pi / 2  # either finger order
         return float(d)
@@ -215,15 +309,18 @@ class Expert:
         sites = self.env.raw.object_sites_dict
         if target in sites:
             p = s.d.site(target).xpos.copy()
-            size = s.m.site(target).size
+            # LIBERO's containment box: the site's size turned by its frame, made positive
+            half = np.abs(s.d.site(target).xmat.reshape(3, 3) @ s.m.site(target).size)
             if kind == "in":
-                return p[:2], p[2] - size[2]
+                return p[:2], p[2] - half[2]
             return p[:2], p[2]
         return s.pos(target)[:2], float(s.box(target)[1][2])
 
     def pick_place(self, obj: str, target: str, kind: str) -> Iterator[np.ndarray]:
         s = self.scene
-        grasp, self.yaw = self._grasp(obj)
+        self.down = self.pointing_down
+        xy, surface = self._place_target(target, kind)
+        grasp, self.yaw = self._grasp(obj, xy, surface + 0.02, target)
         self.grip = OPEN
         above = grasp + [0, 0, 0.10]
         yield from self.move(above, tol=0.02, budget=60)
@@ -231,7 +328,6 @@ class Expert:
         yield from self.hold(CLOSE, 12)
         lo, _ = s.box(obj)
         below = s.hand()[2] - lo[2]  # the object's bottom under the grip site
-        xy, surface = self._place_target(target, kind)
         sites, raw = self.env.raw.object_sites_dict, self.env.raw
         holder = sites[target].parent_name if target in sites else target  # basket, cabinet
         top = s.box(holder)[1][2] if holder in {**raw.objects_dict, **raw.fixtures_dict} \
@@ -251,28 +347,102 @@ class Expert:
         yield from self.hold(OPEN, 10)
         yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
 
+    def _arc(self, centre: np.ndarray, radius: float, z: float, start: float, stop: float
+             ) -> Iterator[np.ndarray]:
+        """Carry the grip site round a vertical axis through `centre` (xy), at `radius` and
+        height `z`, from angle `start` to `stop` (radians), in 0.15 rad steps."""
+        n = max(1, int(np.ceil(abs(stop - start) / 0.15)))
+        for phi in np.linspace(start, stop, n + 1)[1:]:
+            p = np.array([*(centre[:2] + radius * np.array([np.cos(phi), np.sin(phi)])), z])
+            yield from self.move(p, speed=0.4, tol=0.006, budget=12)
+
     def turn(self, stove: str, on: bool) -> Iterator[np.ndarray]:
-        """Push the knob's far end round its vertical axis with closed fingers."""
+        """Sweep the closed fingers round the knob's vertical axis, pushing its handle (the
+        bar that stands above the burner: the geoms within 2 cm of the knob body's top) from
+        behind, until the joint is well past LIBERO's on threshold (0.5 rad) or back to 0."""
         s = self.scene
         knob = f"{stove}_button"
         j = s.m.joint(knob)
         axis_pt = s.d.xanchor[j.id].copy()
+        q = float(s.d.qpos[s.m.jnt_qposadr[j.id]])
+        sign = float(np.sign(s.d.xaxis[j.id][2]) or 1.0)  # joint angle -> world angle
         bid = s.m.body(knob).id
         gs = [g for g in range(s.m.ngeom) if s.m.geom_bodyid[g] == bid and s.m.geom_group[g] == 0]
-        r = [s.d.geom_xpos[g][:2] - axis_pt[:2] for g in gs]
-        end = gs[int(np.argmax([np.linalg.norm(v) for v in r]))]
+        tops = np.array([bounding_box(s.m, s.d, [g])[1][2] for g in gs])
+        bar = [g for g, t in zip(gs, tops, strict=True) if t > tops.max() - 0.02]
+        radii = [float(np.linalg.norm(s.d.geom_xpos[g][:2] - axis_pt[:2])) for g in bar]
+        end = bar[int(np.argmax(radii))]
+        tip = s.d.geom_xpos[end][:2] - axis_pt[:2]
+        theta = float(np.arctan2(tip[1], tip[0]))
+        top = float(bounding_box(s.m, s.d, [end])[1][2])
+        z = top - 0.008 + FINGER_DOWN_M  # the fingertips 8 mm below the bar's top
+        radius = max(0.85 * max(radii), 0.015)
+        # the hand trails the bar by about 0.7 rad (half a closed hand plus half the bar)
+        turn = sign * ((0.9 - q) if on else -(q + 0.1))  # world radians the bar has to go
+        d = float(np.sign(turn))
+        start, stop = theta - d * 1.3, theta + turn + d * 0.75
+        self.grip, self.down = CLOSE, self.pointing_down
+        self.yaw = self._yaw_for(np.array([-np.sin(theta), np.cos(theta)]))
+        first = np.array([*(axis_pt[:2] + radius * np.array([np.cos(start), np.sin(start)])), z])
+        yield from self.move(first + [0, 0, 0.06], budget=100)
+        yield from self.move(first, speed=0.5, tol=0.006, budget=40)
+        yield from self._arc(axis_pt, radius, z, start, stop)
+        yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
+
+    def close(self, target: str) -> Iterator[np.ndarray]:
+        """Close a drawer (a region on a sliding joint) by pushing its handle in with the
+        fingers closed and the hand level, or a hinged door (an object's joint) by sweeping the
+        fingers round its hinge against the door's far edge."""
+        s = self.scene
+        raw = self.env.raw
+        site = raw.object_sites_dict.get(target)
+        if site is not None and site.joints:
+            owner, jname = site.parent_name, site.joints[0]
+        else:
+            owner = target
+            (jname,) = {**raw.objects_dict, **raw.fixtures_dict}[target].joints[:1]
+        j = s.m.joint(jname)
+        props = {**raw.objects_dict, **raw.fixtures_dict}[owner].object_properties[
+            "articulation"]
+        closed = float(np.mean(props["default_close_ranges"]))
+        q = float(s.d.qpos[s.m.jnt_qposadr[j.id]])
+        bid = int(s.m.jnt_bodyid[j.id])
+        gs = [g for g in range(s.m.ngeom) if s.m.geom_bodyid[g] == bid and s.m.geom_group[g] == 0]
+        if s.m.jnt_type[j.id] == 2:  # slide: a drawer
+            opened = float(np.mean(props["default_open_ranges"]))
+            out = s.d.xaxis[j.id].copy() * np.sign(opened - closed)
+            out[2] = 0.0
+            out /= np.linalg.norm(out)
+            handle = s.d.geom_xpos[gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2]
+                                                      for g in gs]))]].copy()
+            z_axis = -out
+            x_axis = np.array([0.0, 0.0, 1.0])
+            self.down = np.stack([x_axis, np.cross(z_axis, x_axis), z_axis], axis=1)
+            self.yaw, self.grip = 0.0, CLOSE
+            yield from self.move(handle + 0.12 * out, budget=120, tol=0.01)
+            yield from self.move(handle + 0.02 * out, speed=0.5, tol=0.008, budget=40)
+            yield from self.move(handle - (abs(q - closed) + 0.01) * out, speed=0.5, budget=80)
+            yield from self.move(s.hand() + 0.10 * out, budget=30)
+            return
+        # hinge: push the door's far edge round the axis, from its outer side
+        axis_pt = s.d.xanchor[j.id].copy()
+        sign = float(np.sign(s.d.xaxis[j.id][2]) or 1.0)
+        radii = [float(np.linalg.norm(s.d.geom_xpos[g][:2] - axis_pt[:2])) for g in gs]
+        end = gs[int(np.argmax(radii))]
         hi = bounding_box(s.m, s.d, gs)[1]
-        tip = s.d.geom_xpos[end].copy()
-        radial = tip[:2] - axis_pt[:2]
-        tangent = np.array([-radial[1], radial[0]]) / max(np.linalg.norm(radial), 1e-9)
-        if not on:
-            tangent = -tangent
-        z = hi[2] - 0.005 + FINGER_DOWN_M
-        self.grip, self.yaw = CLOSE, self._yaw_for(tangent)  # the fingers' flat side leads
-        start = np.array([*(tip[:2] - 0.035 * tangent), z])
-        yield from self.move(start + [0, 0, 0.06], budget=100)
-        yield from self.move(start, speed=0.5, tol=0.006, budget=50)
-        yield from self.move(np.array([*(tip[:2] + 0.05 * tangent), z]), speed=0.4, budget=60)
+        tip = s.d.geom_xpos[end][:2] - axis_pt[:2]
+        theta = float(np.arctan2(tip[1], tip[0]))
+        turn = sign * (closed - q)
+        d = float(np.sign(turn)) or 1.0
+        radius = 0.8 * max(radii)
+        z = hi[2] - 0.03
+        start, stop = theta - d * 0.5, theta + turn + d * 0.15
+        self.grip, self.down = CLOSE, self.pointing_down
+        self.yaw = self._yaw_for(np.array([-np.sin(theta), np.cos(theta)]))
+        first = np.array([*(axis_pt[:2] + radius * np.array([np.cos(start), np.sin(start)])), z])
+        yield from self.move(first + [0, 0, 0.08], budget=100)
+        yield from self.move(first, speed=0.5, tol=0.01, budget=40)
+        yield from self._arc(axis_pt, radius, z, start, stop)
         yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
 
     def open_drawer(self, region: str) -> Iterator[np.ndarray]:
