@@ -11,7 +11,7 @@ import importlib
 from typing import Any
 
 _WHERE = {
-    "Engine": "config", "ServeConfig": "config",
+    "ActionRefused": "config", "Engine": "config", "ServeConfig": "config",
     "ProtocolError": "protocol", "Request": "protocol", "decode": "protocol",
     "encode": "protocol", "parse": "protocol",
     "BackgroundServer": "server", "PolicyServer": "server",
