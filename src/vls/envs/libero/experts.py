@@ -354,7 +354,7 @@ class Expert:
         n = max(1, int(np.ceil(abs(stop - start) / 0.15)))
         for phi in np.linspace(start, stop, n + 1)[1:]:
             p = np.array([*(centre[:2] + radius * np.array([np.cos(phi), np.sin(phi)])), z])
-            yield from self.move(p, speed=0.4, tol=0.006, budget=12)
+            yield from self.move(p, speed=0.8, tol=0.006, budget=12)
 
     def turn(self, stove: str, on: bool) -> Iterator[np.ndarray]:
         """Sweep the closed fingers round the knob's vertical axis, pushing its handle (the
@@ -376,13 +376,16 @@ class Expert:
         theta = float(np.arctan2(tip[1], tip[0]))
         top = float(bounding_box(s.m, s.d, [end])[1][2])
         z = top - 0.008 + FINGER_DOWN_M  # the fingertips 8 mm below the bar's top
-        radius = max(0.85 * max(radii), 0.015)
-        # the hand trails the bar by about 0.7 rad (half a closed hand plus half the bar)
+        # the grip site 1 cm beyond the bar's end: the closed fingers (5 cm long along the
+        # radius) then reach in to 1.5 cm from the axis, clear of the knob's wide hub
+        radius = max(radii) + 0.01
+        # the fingers close along the radius, so their thin side (2.2 cm; closed, the pair is
+        # 5 cm long along the closing direction) leads: the hand trails the bar by about 0.7 rad
         turn = sign * ((0.9 - q) if on else -(q + 0.1))  # world radians the bar has to go
         d = float(np.sign(turn))
         start, stop = theta - d * 1.3, theta + turn + d * 0.75
         self.grip, self.down = CLOSE, self.pointing_down
-        self.yaw = self._yaw_for(np.array([-np.sin(theta), np.cos(theta)]))
+        self.yaw = self._yaw_for(np.array([np.cos(theta), np.sin(theta)]))
         first = np.array([*(axis_pt[:2] + radius * np.array([np.cos(start), np.sin(start)])), z])
         yield from self.move(first + [0, 0, 0.06], budget=100)
         yield from self.move(first, speed=0.5, tol=0.006, budget=40)
