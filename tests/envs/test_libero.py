@@ -162,3 +162,21 @@ def test_expert_episode_succeeds_and_records(env):
     assert ep.actions.shape == (len(ep.actions), 7) and np.abs(ep.actions).max() <= 1.0
     assert ep.obs["state"].shape == (len(ep.actions), env.observation_space.shape[0])
     assert ep.layout == {"init_state": 0, "folder": "libero_spatial"}
+
+
+def test_vls_ground_wiring_grounds_a_libero_view(env):
+    from vls.evaluation.grounding import ground_env, scene_module
+    from vls.grounding.camera import GroundingError
+
+    env.reset(seed=1)
+    cams = env.cameras(width=160, height=120)
+    try:
+        report, frames, _ = ground_env(env, cams, "libero-spatial")
+    finally:
+        cams.close()
+    assert [f.name for f in frames] == list(CAMERAS)
+    assert report["objects"]["akita black bowl 1"]["keypoints"] > 0
+    assert report["objects"]["akita black bowl 1"]["center_error_m"] < 0.02
+    assert report["median_center_error_m"] < 0.02
+    with pytest.raises(GroundingError, match="tabletop and the LIBERO suites"):
+        scene_module("metaworld")

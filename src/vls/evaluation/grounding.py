@@ -1,5 +1,6 @@
-"""`vls ground` and `vls bench grounding`: ground a tabletop scene and measure it against the
-simulator's ground truth.
+"""`vls ground` and `vls bench grounding`: ground a tabletop or LIBERO scene and measure it
+against the simulator's ground truth (`vls.envs.tabletop.grounding`, `vls.envs.libero.grounding`:
+object labels, calibrated frames, exact centres and surfaces).
 
 Errors per object (metres): `center_error_m`, the object's centre keypoint to the centre of its
 geoms' bounding box; `max_surface_error_m`, the farthest of its surface keypoints from its exact
@@ -18,17 +19,32 @@ from typing import Any
 import numpy as np
 
 
+def scene_module(suite: str) -> Any:
+    """The suite's grounding helpers: `object_labels`, `present`, `frames`, `ground_truth`."""
+    from vls.grounding.camera import GroundingError
+
+    if suite == "tabletop":
+        from vls.envs.tabletop import grounding as tg
+
+        return tg
+    if suite.startswith("libero-"):
+        from vls.envs.libero import grounding as lg
+
+        return lg
+    raise GroundingError(f"grounding is available for --suite tabletop and the LIBERO suites, "
+                         f"not {suite!r}")
+
+
 def make_grounder(env: Any, segmenter: str = "simulator", features: str = "color",
-                  boxes: str = "simulator") -> Any:
+                  boxes: str = "simulator", suite: str = "tabletop") -> Any:
     """`segmenter`: simulator | sam:PATH_OR_ID (prompted with `boxes`: simulator — the boxes of
     the simulator's masks — or owlv2:PATH_OR_ID); `features`: color | dinov2:PATH_OR_ID."""
-    from vls.envs.tabletop.grounding import object_labels
     from vls.grounding.camera import GroundingError
     from vls.grounding.features import ColorFeatures, Dinov2Features
     from vls.grounding.pipeline import Grounder
     from vls.grounding.segmentation import SamSegmenter, SimulatorBoxes, SimulatorSegmenter
 
-    sim = SimulatorSegmenter(object_labels(env))
+    sim = SimulatorSegmenter(scene_module(suite).object_labels(env))
     if segmenter == "simulator":
         seg = sim
     elif segmenter.startswith("sam:"):
@@ -52,8 +68,9 @@ def make_grounder(env: Any, segmenter: str = "simulator", features: str = "color
     return Grounder(seg, feats)
 
 
-def measure(env: Any, grounding: Any, labels: list[str]) -> dict[str, Any]:
-    from vls.envs.tabletop.grounding import ground_truth
+def measure(env: Any, grounding: Any, labels: list[str], suite: str = "tabletop"
+            ) -> dict[str, Any]:
+    ground_truth = scene_module(suite).ground_truth
 
     objects = {}
     for label in labels:
@@ -72,30 +89,52 @@ def measure(env: Any, grounding: Any, labels: list[str]) -> dict[str, Any]:
             if errors else None}
 
 
-def ground_scene(seed: int, ood: str, task: str = "open-drawer", segmenter: str = "simulator",
+def ground_scene(seed: int, ood: str, task: str | None = None, segmenter: str = "simulator",
                  features: str = "color", out: str | Path | None = None,
-                 boxes: str = "simulator") -> dict[str, Any]:
-    from vls.envs.tabletop import grounding as tg
-    from vls.envs.tabletop.env import GROUNDING_CAMERAS, TabletopEnv
+                 boxes: str = "simulator", suite: str = "tabletop") -> dict[str, Any]:
+    """Ground one scene of `suite` (`task`: default open-drawer on the tabletop, the suite's
+    first task on LIBERO) after `reset(seed)`."""
+    scene_module(suite)  # a clear error for a suite without grounding
+    if suite == "tabletop":
+        from vls.envs.tabletop.env import GROUNDING_CAMERAS, TabletopEnv
 
-    env = TabletopEnv(task, ood)
-    env.reset(seed=seed)
-    cams = env.cameras(GROUNDING_CAMERAS)
+        env, names = TabletopEnv(task or "open-drawer", ood), GROUNDING_CAMERAS
+    else:
+        from vls.envs.libero.env import CAMERAS, LiberoEnv
+        from vls.envs.libero.tasks import suite_tasks
+
+        env, names = LiberoEnv(suite, task or next(iter(suite_tasks(suite))), ood), CAMERAS
     try:
-        grounder = make_grounder(env, segmenter, features, boxes)
-        t0 = time.perf_counter()
-        frames = tg.frames(env, cams)
-        render_ms = 1000 * (time.perf_counter() - t0)
-        labels = tg.present(env)
-        result = grounder.ground(frames, labels)
-        report = measure(env, result, labels)
+        env.reset(seed=seed)
+        cams = env.cameras(names)
+        try:
+            report, frames, result = ground_env(env, cams, suite, segmenter, features, boxes)
+        finally:
+            cams.close()
     finally:
-        cams.close()
-    report.update(ms_per_frame=result.ms, render_ms=render_ms, views=len(frames),
-                  missing=result.missing, seed=seed, ood=ood)
+        if suite != "tabletop":
+            env.close()
+    report.update(seed=seed, ood=ood)
     if out is not None:
         _write(Path(out), frames, result, report)
     return report
+
+
+def ground_env(env: Any, cams: Any, suite: str = "tabletop", segmenter: str = "simulator",
+               features: str = "color", boxes: str = "simulator"
+               ) -> tuple[dict[str, Any], list, Any]:
+    """Ground the env's scene now through `cams`: (report, frames, grounding result)."""
+    sm = scene_module(suite)
+    grounder = make_grounder(env, segmenter, features, boxes, suite)
+    t0 = time.perf_counter()
+    frames = sm.frames(env, cams)
+    render_ms = 1000 * (time.perf_counter() - t0)
+    labels = sm.present(env)
+    result = grounder.ground(frames, labels)
+    report = measure(env, result, labels, suite)
+    report.update(ms_per_frame=result.ms, render_ms=render_ms, views=len(frames),
+                  missing=result.missing)
+    return report, frames, result
 
 
 def _write(out: Path, frames: list, result: Any, report: dict) -> None:
@@ -141,12 +180,14 @@ def bench(seeds: int, oods: list[str], first_seed: int = 0, progress: bool = Fal
 def _ground(args: argparse.Namespace) -> int:
     from vls.grounding.camera import GroundingError
 
-    if args.suite != "tabletop":
-        print("error: grounding is available for --suite tabletop", file=sys.stderr)
+    try:
+        scene_module(args.suite)
+    except GroundingError as e:
+        print(f"error: {e}", file=sys.stderr)
         return 2
     try:
         report = ground_scene(args.seed, args.ood, args.task, args.segmenter, args.features,
-                              args.out, args.boxes)
+                              args.out, args.boxes, args.suite)
     except (GroundingError, KeyError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -156,7 +197,7 @@ def _ground(args: argparse.Namespace) -> int:
         return 0
     for label, row in report["objects"].items():
         c, s = row["center_error_m"], row["max_surface_error_m"]
-        print(f"{label:16s} {row['keypoints']} keypoints" + (
+        print(f"{label:24s} {row['keypoints']} keypoints" + (
             f"  centre error {100 * c:.2f} cm  surface error {100 * s:.2f} cm" if row[
                 "keypoints"] else "  (not found)"))
     print(f"median centre error {100 * report['median_center_error_m']:.2f} cm, "
@@ -172,11 +213,13 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub: Any, bench_sub: Any, positive: Any, non_negative: Any) -> None:
-    g = sub.add_parser("ground", help="ground a tabletop scene into 3D keypoints")
-    g.add_argument("--suite", default="tabletop")
+    g = sub.add_parser("ground", help="ground a tabletop or LIBERO scene into 3D keypoints")
+    g.add_argument("--suite", default="tabletop",
+                   help="tabletop | libero-spatial | libero-object | libero-goal | libero-10")
     g.add_argument("--seed", type=non_negative, default=0)
     g.add_argument("--ood", default="none")
-    g.add_argument("--task", default="open-drawer", help="the task whose layout is sampled")
+    g.add_argument("--task", default=None, help="the task whose layout is sampled (default: "
+                   "open-drawer on the tabletop, the suite's first task on LIBERO)")
     g.add_argument("--segmenter", default="simulator", help="simulator | sam:PATH_OR_ID")
     g.add_argument("--boxes", default="simulator",
                    help="SAM's box prompts: simulator | owlv2:PATH_OR_ID")
