@@ -211,6 +211,22 @@ class Expert:
         q = float(s.d.qpos[s.m.jnt_qposadr[j.id]])
         return abs(opened - q) > 0.5 * abs(opened)
 
+    def _drawer_out(self, region: str) -> np.ndarray | None:
+        """Unit xy direction in which the drawer holding `region` comes out; None if the region
+        is not in a drawer (a site on a slide joint)."""
+        site = self.env.raw.object_sites_dict.get(region)
+        if site is None or not getattr(site, "joints", None):
+            return None
+        s = self.scene
+        j = s.m.joint(site.joints[0])
+        if s.m.jnt_type[j.id] != 2:
+            return None
+        props = self.env.raw.fixtures_dict[site.parent_name].object_properties["articulation"]
+        sign = np.sign(np.mean(props["default_open_ranges"])
+                       - np.mean(props["default_close_ranges"]))
+        out = s.d.xaxis[j.id][:2] * sign
+        return out / max(np.linalg.norm(out), 1e-9)
+
     def _hand_room(self, site: np.ndarray, closing: np.ndarray, skip: str | tuple[str, ...],
                    fingers: bool = True) -> float:
         """Clearance (metres) of the hand's collision box (+-10 cm along the closing direction,
@@ -311,6 +327,11 @@ class Expert:
             p = s.d.site(target).xpos.copy()
             # LIBERO's containment box: the site's size turned by its frame, made positive
             half = np.abs(s.d.site(target).xmat.reshape(3, 3) @ s.m.site(target).size)
+            out = self._drawer_out(target)
+            if kind == "in" and out is not None:
+                # an open drawer's box reaches back under the cabinet's top: aim at its front
+                # half, the part pulled out
+                p[:2] += 0.5 * float(np.abs(half[:2] @ np.abs(out))) * out
             if kind == "in":
                 return p[:2], p[2] - half[2]
             return p[:2], p[2]
@@ -418,14 +439,12 @@ class Expert:
             out /= np.linalg.norm(out)
             handle = s.d.geom_xpos[gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2]
                                                       for g in gs]))]].copy()
-            z_axis = -out
-            x_axis = np.array([0.0, 0.0, 1.0])
-            self.down = np.stack([x_axis, np.cross(z_axis, x_axis), z_axis], axis=1)
-            self.yaw, self.grip = 0.0, CLOSE
+            self.down, self.yaw, self.grip = self._level(out), 0.0, CLOSE
             yield from self.move(handle + 0.12 * out, budget=120, tol=0.01)
             yield from self.move(handle + 0.02 * out, speed=0.5, tol=0.008, budget=40)
             yield from self.move(handle - (abs(q - closed) + 0.01) * out, speed=0.5, budget=80)
             yield from self.move(s.hand() + 0.10 * out, budget=30)
+            yield from self._point_down()
             return
         # hinge: push the door's far edge round the axis, from its outer side
         axis_pt = s.d.xanchor[j.id].copy()
@@ -465,18 +484,42 @@ class Expert:
         gs = [g for g in range(s.m.ngeom) if s.m.geom_bodyid[g] == bid and s.m.geom_group[g] == 0]
         handle = s.d.geom_xpos[gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2]
                                                   for g in gs]))]].copy()
-        z_axis = -out  # approach: towards the cabinet
-        x_axis = np.array([0.0, 0.0, 1.0])  # fingers close vertically
-        level = np.stack([x_axis, np.cross(z_axis, x_axis), z_axis], axis=1)
-        self.down, self.yaw, self.grip = level, 0.0, OPEN
+        self.down, self.yaw, self.grip = self._level(out), 0.0, OPEN
         far = handle + 0.15 * out
         yield from self.move(far, budget=120, tol=0.01)
-        yield from self.move(handle + 0.005 * out, speed=0.4, tol=0.006, budget=60)
+        # the grip site 6 mm behind the bar's centre: the pads close on the whole bar
+        yield from self.move(handle - 0.006 * out, speed=0.4, tol=0.006, budget=60)
         yield from self.hold(CLOSE, 12)
-        distance = abs(opened - q) + 0.02
-        yield from self.move(handle + distance * out, speed=0.4, budget=100)
+        # to the middle of the open range (its joint limit is just beyond: a target past it
+        # would only stall)
+        distance = abs(opened - q) + 0.005
+        yield from self.move(handle + distance * out, speed=0.4, tol=0.012, budget=80)
         yield from self.hold(OPEN, 8)
         yield from self.move(s.hand() + 0.08 * out, budget=30)
+        # up above the cabinet, so that the next skill's path does not push the drawer back
+        top = float(s.box(parent)[1][2])
+        yield from self.move(np.array([*s.hand()[:2], max(s.hand()[2], top) + 0.10]),
+                             tol=0.02, budget=40)
+        yield from self._point_down()
+
+    def _level(self, out: np.ndarray) -> np.ndarray:
+        """The level hand facing a drawer that comes out along `out` (xy): approach axis
+        towards the cabinet, fingers (the hand's x axis) closing vertically, of the two such
+        frames the one a quarter turn from pointing down (the other is a half turn, which the
+        wrist may not make)."""
+        z_axis = np.array([-out[0], -out[1], 0.0])
+        frames = [np.stack([x, np.cross(z_axis, x), z_axis], axis=1)
+                  for x in (np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))]
+        return min(frames, key=lambda f: float(np.linalg.norm(
+            _axis_angle(f @ self.pointing_down.T))))
+
+    def _point_down(self, steps: int = 15) -> Iterator[np.ndarray]:
+        """Turn the hand back to pointing down, holding its place (a level hand that turns
+        while it travels swings the arm about)."""
+        if np.allclose(self.down, self.pointing_down):
+            return
+        self.down = self.pointing_down
+        yield from self.hold(self.grip, steps)
 
     def get_action(self, obs: np.ndarray) -> np.ndarray:
         try:
