@@ -24,9 +24,14 @@ def hand_written_loop(policy, batch, seed):
 
 
 @pytest.mark.parametrize("kind", ["ddpm", "ddim", "ddim-eta"])
-def test_unsteered_sampler_is_the_plain_diffusers_loop(kind):
-    policy = make_policy(kind)
-    assert torch.equal(policy.sample(None, 4, gen(3)), hand_written_loop(policy, 4, 3))
+@pytest.mark.parametrize("steps", [6, 10])
+def test_unsteered_sampler_is_the_plain_diffusers_loop(kind, steps):
+    """At 10 of 100 steps trailing spacing is uniform and diffusers' own loop is right for both
+    schedulers; at 6 DDPM still is, while DDIMScheduler.step would land on t - 100 // 6 instead
+    of the next listed timestep, so vls's DDIM runs its own update there (test_spacing.py)."""
+    policy = make_policy(kind, steps=steps)
+    same = torch.equal(policy.sample(None, 4, gen(3)), hand_written_loop(policy, 4, 3))
+    assert same == (kind == "ddpm" or steps == 10)
 
 
 def test_stochastic_flags_and_determinism():

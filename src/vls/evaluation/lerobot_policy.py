@@ -203,7 +203,10 @@ def scheduler_mismatch(lerobot_scheduler: Any, sampler: str, num_train_timesteps
     """How LeRobot's scheduler differs from vls's `make_scheduler(sampler, T)` (empty: same)."""
     from vls.policies.diffusion import make_scheduler
 
-    ours = make_scheduler(sampler, num_train_timesteps)
+    # vls's scheduler with LeRobot's spacing: the steered sampler must step as LeRobot does
+    ours = make_scheduler(sampler, num_train_timesteps,
+                          timestep_spacing=lerobot_scheduler.config.get("timestep_spacing",
+                                                                        "leading"))
     if type(ours) is not type(lerobot_scheduler):
         return [f"type {type(lerobot_scheduler).__name__} (vls: {type(ours).__name__})"]
     out = []
@@ -290,7 +293,8 @@ def load_lerobot(path: str, suite: str | None) -> LeRobotCheckpoint:
                              n_obs=int(cfg.n_obs_steps), n_action_steps=int(cfg.n_action_steps),
                              obs_dim=state_dim, action_dim=action_dim,
                              num_train_timesteps=train_steps, sampler=sampler, num_steps=steps,
-                             eta=0.0)
+                             eta=0.0, timestep_spacing=model.noise_scheduler.config.get(
+                                 "timestep_spacing", "leading"))
     except ValueError as e:
         raise LeRobotPolicyError(f"{path}: {e}") from None
     if config.n_action_steps > config.horizon - config.n_obs + 1:

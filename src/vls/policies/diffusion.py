@@ -7,6 +7,18 @@ Symbols (DDPM / DDIM papers, diffusers `scheduling_ddim.py`):
   x0_hat        = (x_k - sqrt(1 - abar_k) * eps) / sqrt(abar_k)                     (Tweedie)
   guided eps    eps_hat = eps - lambda * sqrt(1 - abar_k) * g,  g = grad of the reward R
                 (classifier guidance, Dhariwal & Nichol; the VLS paper's Eq. 3): ascends R.
+
+Timestep spacing: every sampler starts from pure noise at the top level k_0 = T - 1. diffusers'
+default `"leading"` spacing starts at (N - 1) * (T // N): at N = 60 of T = 100 that is k = 59,
+where a third of the signal is left, and the sampler draws from a wrong distribution without a
+word. `make_scheduler` therefore uses `"trailing"` (Lin et al. 2024, "Common diffusion noise
+schedules and sample steps are flawed"): k_i = round(T - i T / N) - 1, starting at T - 1 for
+every N. `DiffusionPolicy` refuses a scheduler whose first timestep is below T - 1 (a user's
+own, or a `"leading"` one at N < T), saying so; only the LeRobot adapter keeps LeRobot's own
+setting, so that its base sampler equals `select_action` exactly. DDIM steps to the *next
+timestep in the list* (k_{i+1}); diffusers' `DDIMScheduler.step` assumes k_i - T // N, which is
+the next one only when the spacing is uniform, so where it is not (trailing at an N that does
+not divide T) the same DDIM update (Song et al., Eq. 12, as diffusers writes it) runs here.
 """
 
 from __future__ import annotations
@@ -17,6 +29,7 @@ from typing import Any
 
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
+from diffusers.utils.torch_utils import randn_tensor
 from torch import Tensor
 
 from vls.policies.base import (
@@ -28,16 +41,22 @@ from vls.policies.base import (
     run_unsteered,
 )
 
+SPACINGS = ("trailing", "leading", "linspace")
+
 
 def make_scheduler(kind: str, num_train_timesteps: int = 100,
-                   beta_schedule: str = "squaredcos_cap_v2", clip_sample: bool = True
-                   ) -> DDPMScheduler | DDIMScheduler:
-    """The scheduler diffusion policies commonly use (Chi et al. 2023): cosine betas, clipped x0."""
+                   beta_schedule: str = "squaredcos_cap_v2", clip_sample: bool = True,
+                   timestep_spacing: str = "trailing") -> DDPMScheduler | DDIMScheduler:
+    """The scheduler diffusion policies commonly use (Chi et al. 2023): cosine betas, clipped x0;
+    `"trailing"` spacing, so that sampling starts at the top noise level for every step count."""
     cls = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler}.get(kind)
     if cls is None:
         raise PolicyError(f"unknown scheduler kind {kind!r}: expected 'ddpm' or 'ddim'")
+    if timestep_spacing not in SPACINGS:
+        raise PolicyError(f"timestep_spacing must be one of {SPACINGS}, got {timestep_spacing!r}")
     return cls(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule,
-               clip_sample=clip_sample, prediction_type="epsilon")
+               clip_sample=clip_sample, prediction_type="epsilon",
+               timestep_spacing=timestep_spacing)
 
 
 class DiffusionPolicy:
@@ -45,12 +64,14 @@ class DiffusionPolicy:
 
     The scheduler is copied and its inference timesteps are set once here, so sampling never
     mutates the caller's scheduler. `eta` applies to DDIM only (0 = deterministic DDIM).
+    `strict_start` (default) refuses timesteps that do not start at T - 1 (module docstring).
     """
 
     time_convention: TimeConvention = "diffusion-epsilon"
 
     def __init__(self, network: DenoiserNetwork, scheduler: DDPMScheduler | DDIMScheduler,
-                 num_steps: int, horizon: int, action_dim: int, eta: float = 0.0) -> None:
+                 num_steps: int, horizon: int, action_dim: int, eta: float = 0.0,
+                 strict_start: bool = True) -> None:
         if not isinstance(scheduler, DDPMScheduler | DDIMScheduler):
             raise PolicyError("scheduler must be a DDPMScheduler or DDIMScheduler, "
                               f"got {type(scheduler).__name__}")
@@ -71,19 +92,26 @@ class DiffusionPolicy:
         self.is_ddim = isinstance(self.scheduler, DDIMScheduler)
         self.stochastic = (not self.is_ddim) or self.eta > 0.0
         ts = [int(t) for t in self.scheduler.timesteps]
+        top = self.scheduler.config.num_train_timesteps - 1
+        if strict_start and ts[0] != top:
+            spacing = self.scheduler.config.timestep_spacing
+            raise PolicyError(
+                f"{spacing!r} timestep spacing at {num_steps} steps starts at t = {ts[0]}, below "
+                f"the top noise level t = {top}: sampling would start from noise where signal is "
+                "left and draw from a wrong distribution. Use timestep_spacing='trailing' "
+                "(make_scheduler's default) or a step count whose first timestep is the top")
         abar = self.scheduler.alphas_cumprod
         # abar at each level i and after it (level i + 1); the last "next" is the clean end.
         self._timesteps = ts
+        self._prev = ts[1:] + [-1]  # k_{i+1}: where level i's step lands (-1 = the clean end)
+        stride = self.scheduler.config.num_train_timesteps // num_steps
+        # diffusers' DDIM step lands on k_i - T // N: right only for uniform spacing
+        self._diffusers_ddim = all(p == t - stride or (p < 0 and t - stride < 0)
+                                   for t, p in zip(ts, self._prev, strict=True))
         self._abar = [float(abar[t]) for t in ts]
-        self._abar_next = [float(abar[p]) if p >= 0 else self._final_abar()
-                           for p in (self._prev_timestep(t) for t in ts)]
+        self._abar_next = [float(abar[p]) if p >= 0 else self._final_abar() for p in self._prev]
 
     # -- schedule helpers -------------------------------------------------------------------
-    def _prev_timestep(self, t: int) -> int:
-        if self.is_ddim:  # as in DDIMScheduler.step
-            return t - self.scheduler.config.num_train_timesteps // self.num_steps
-        return int(self.scheduler.previous_timestep(t))
-
     def _final_abar(self) -> float:
         if self.is_ddim:
             return float(self.scheduler.final_alpha_cumprod)
@@ -141,11 +169,35 @@ class DiffusionPolicy:
 
     def step(self, x: Tensor, output: Tensor, i: int, generator: torch.Generator | None) -> Tensor:
         t = self.timestep(i)
+        if self.is_ddim and not self._diffusers_ddim:
+            return self._ddim_step(x, output, i, generator)
         if self.is_ddim:
             out = self.scheduler.step(output, t, x, eta=self.eta, generator=generator)
-        else:
+        else:  # DDPMScheduler.previous_timestep follows the list for any spacing
             out = self.scheduler.step(output, t, x, generator=generator)
         return out.prev_sample
+
+    def _ddim_step(self, x: Tensor, eps: Tensor, i: int, generator: torch.Generator | None
+                   ) -> Tensor:
+        """DDIM (Song et al. Eq. 12) from k_i to k_{i+1}, written as `DDIMScheduler.step` writes
+        it (same dtypes, clipping and noise draw), for spacings it would step wrongly."""
+        s = self.scheduler
+        if s.config.thresholding:
+            raise PolicyError("DDIM with thresholding needs uniform timestep spacing")
+        t, prev = self._timesteps[i], self._prev[i]
+        a_t = s.alphas_cumprod[t]  # abar_k
+        a_prev = s.alphas_cumprod[prev] if prev >= 0 else s.final_alpha_cumprod  # abar_{k'}
+        b_t = 1 - a_t
+        x0 = (x - b_t ** 0.5 * eps) / a_t ** 0.5  # x0_hat (Tweedie)
+        if s.config.clip_sample:
+            x0 = x0.clamp(-s.config.clip_sample_range, s.config.clip_sample_range)
+        variance = ((1 - a_prev) / b_t) * (1 - a_t / a_prev)  # sigma^2 / eta^2
+        std = self.eta * variance ** 0.5
+        x_prev = a_prev ** 0.5 * x0 + (1 - a_prev - std ** 2) ** 0.5 * eps
+        if self.eta > 0:
+            x_prev = x_prev + std * randn_tensor(eps.shape, generator=generator,
+                                                 device=eps.device, dtype=eps.dtype)
+        return x_prev
 
     def renoise(self, x_next: Tensor, i: int, generator: torch.Generator | None) -> Tensor:
         # Forward transition from level i+1 back to level i:

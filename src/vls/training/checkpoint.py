@@ -39,7 +39,8 @@ def build_policy(cfg: TrainConfig, net: TemporalConvDenoiser
     """The sampler a user of this policy runs (the `DenoisingPolicy` the steering engine drives)."""
     if cfg.policy == "flow":
         return FlowMatchingPolicy(net, cfg.num_steps, cfg.horizon, cfg.action_dim, eta=cfg.eta)
-    sched = make_scheduler(cfg.sampler, cfg.num_train_timesteps)
+    sched = make_scheduler(cfg.sampler, cfg.num_train_timesteps,
+                           timestep_spacing=cfg.timestep_spacing)
     eta = cfg.eta if cfg.sampler == "ddim" else 0.0
     return DiffusionPolicy(net, sched, cfg.num_steps, cfg.horizon, cfg.action_dim, eta=eta)
 

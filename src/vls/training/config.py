@@ -35,6 +35,9 @@ class TrainConfig:
     sampler: str = "ddim"  # diffusion sampling: "ddim" | "ddpm"
     num_steps: int = 10  # denoising steps when sampling
     eta: float = 0.0  # DDIM eta / flow noise injection at sampling
+    # diffusion: diffusers' timestep spacing; "trailing" starts every step count at the top
+    # noise level (vls.policies.diffusion); recorded in checkpoints
+    timestep_spacing: str = "trailing"
     batch_size: int = 256
     steps: int = 5000
     lr: float = 1e-3
@@ -56,6 +59,8 @@ class TrainConfig:
 
         need(self.policy in POLICY_KINDS, f"policy must be one of {POLICY_KINDS}")
         need(self.sampler in ("ddim", "ddpm"), "sampler must be ddim or ddpm")
+        need(self.timestep_spacing in ("trailing", "leading", "linspace"),
+             "timestep_spacing must be trailing, leading or linspace")
         for k in ("horizon", "n_obs", "n_action_steps", "batch_size", "steps", "num_steps",
                   "num_train_timesteps", "val_every", "save_every", "emb_dim", "kernel"):
             v = getattr(self, k)

@@ -67,8 +67,13 @@ class LeRobotDiffusion(DiffusionPolicy):
         cfg = model.config
         if cfg.prediction_type != "epsilon":
             raise PolicyError(f"only epsilon prediction is supported, got {cfg.prediction_type!r}")
+        # LeRobot's own scheduler and spacing (diffusers' default "leading"), so that base
+        # equals select_action exactly: at its default num_inference_steps = num_train_timesteps
+        # (100) every step is taken and sampling starts at the top, t = 99; at fewer steps
+        # "leading" starts lower (t = 90 at 10 of 100), as LeRobot itself samples.
         super().__init__(LeRobotUnet(model), model.noise_scheduler, int(model.num_inference_steps),
-                         horizon=cfg.horizon, action_dim=cfg.action_feature.shape[0], eta=eta)
+                         horizon=cfg.horizon, action_dim=cfg.action_feature.shape[0], eta=eta,
+                         strict_start=False)
         self.model = model
         self.n_obs_steps = cfg.n_obs_steps
         param = next(model.parameters())
