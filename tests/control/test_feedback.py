@@ -75,6 +75,19 @@ def test_schmitt_trigger_does_not_chatter_on_noisy_rewards():
         assert n == band and n < m / 4
 
 
+def test_the_no_schmitt_ablation_changes_only_the_hysteresis():
+    """One threshold both ways; otherwise the Schmitt trigger's events: no REINFORCE on every
+    low chunk (each would retry and raise lambda), STALL after `patience` as before."""
+    flat = ThresholdTrigger(0.8, 0.6, patience=3)
+    assert [flat.update(r) for r in (0.5, 0.7, 0.85, 0.9, 0.75, 0.5, 0.85)] == [
+        None, None, Event.ADVANCE, None, Event.REINFORCE, None, Event.ADVANCE]
+    flat = ThresholdTrigger(0.8, 0.6, patience=3)
+    schmitt = SchmittTrigger(0.8, 0.6, patience=3)
+    low = (0.3, 0.2, 0.25, 0.3, 0.35, 0.2)
+    assert [flat.update(r) for r in low] == [schmitt.update(r) for r in low] == [
+        None, None, None, Event.STALL, None, None]
+
+
 def test_schmitt_events_and_stall():
     trig = SchmittTrigger(0.8, 0.6, patience=3)
     assert [trig.update(r) for r in (0.5, 0.7, 0.85, 0.9, 0.7, 0.5)] == [

@@ -5,8 +5,12 @@ when R < low, and it reports an event only when the output changes (ADVANCE on t
 REINFORCE on the way down), so a reward that wanders around either threshold does not chatter.
 A stage that stays low for `patience` chunks without beating its best reward reports STALL.
 
-`ThresholdTrigger` is the memoryless reading of the same equation (the `vls-no-schmitt`
-ablation): every chunk above `high` is an ADVANCE, every chunk below `low` a REINFORCE.
+`ThresholdTrigger` is the `vls-no-schmitt` ablation: the same trigger with its hysteresis band
+closed, one threshold (`high`) for both directions. It keeps the Schmitt trigger's event rules
+(ADVANCE on the way up, REINFORCE on the way down, STALL after `patience` low chunks without a
+new best), so the ablation changes one thing. (Emitting REINFORCE on every low chunk, as an
+earlier memoryless version did, also retried and escalated lambda on every such chunk: it mixed
+hysteresis with escalating guidance.)
 """
 
 from __future__ import annotations
@@ -54,15 +58,14 @@ class SchmittTrigger:
         return None
 
 
-class ThresholdTrigger:
-    """No hysteresis and no memory: the ablation of the Schmitt trigger."""
+class ThresholdTrigger(SchmittTrigger):
+    """No hysteresis: one threshold, `high`, both ways (`low` is ignored); the same events."""
 
     def __init__(self, high: float, low: float, patience: int = 6) -> None:
-        self.high, self.low = high, low
+        super().__init__(high, high, patience)
 
     def update(self, reward: float) -> Event | None:
-        if reward > self.high:
-            return Event.ADVANCE
-        if reward < self.low:
+        if self.state and reward <= self.high:  # falls back through the one threshold
+            self.state, self.waiting, self.best = False, 0, reward
             return Event.REINFORCE
-        return None
+        return super().update(reward)
