@@ -5,7 +5,9 @@ Jobs are (method, task, seed) for seeds `seed .. seed + episodes - 1` of every t
 only, so a run killed half-way leaves whole lines (a torn last line is dropped on reading) and a
 rerun skips every episode already on file: none is repeated or lost. Each episode is a pure
 function of its spec, so the backends (in-process, a process pool, Ray) give identical records
-up to timings.
+up to timings. Each record also carries the code it ran on: `"commit"` (the git commit of the
+`vls` source, or "unknown" outside a checkout) and `"dirty"` (uncommitted changes in the tree;
+null when unknown), so that `vls report` can flag a table that mixes code.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import subprocess
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import replace
@@ -56,6 +59,25 @@ def plan(suite: str, tasks: list[str], ood: str, methods: list[str], episodes: i
 
 def _run(spec: EpisodeSpec) -> dict:
     return run_episode(spec)
+
+
+def code_version() -> dict[str, Any]:
+    """`{"commit", "dirty"}` of the source tree this `vls` runs from (git, if it is a checkout)."""
+    src = Path(__file__).resolve().parent
+
+    def git(*args: str) -> str | None:
+        try:
+            run = subprocess.run(["git", "-C", str(src), *args], capture_output=True, text=True,
+                                 timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return run.stdout if run.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    if commit is None:
+        return {"commit": "unknown", "dirty": None}
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit.strip(), "dirty": None if status is None else status.strip() != ""}
 
 
 def _worker_init() -> None:
@@ -116,9 +138,11 @@ def evaluate(specs: list[EpisodeSpec], out: str | Path, workers: int = 1,
         pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init,
                                             maxtasksperchild=50)
         results = pool.imap_unordered(_run, todo)
+    version = code_version()
     try:
         with path.open("a") as f:
             for rec in results:
+                rec = {**rec, **version}
                 f.write(json.dumps(rec) + "\n")
                 f.flush()
                 os.fsync(f.fileno())

@@ -1,12 +1,16 @@
 """`vls report DIR`: a markdown report and figures from `DIR/episodes.jsonl`.
 
 Per perturbation: success per method and group with a 95 % Wilson interval, mean episode
-length and median per-chunk latency; success per task; figures of success per task per method
-(as the paper's figure 3), of the ablations, and of success and latency against particle count.
+length and median per-chunk latency; success per task; paired exact McNemar tests of every method
+against `vls`, `base` and `no-prior` (episodes paired by task and seed); figures of success per
+task per method (as the paper's figure 3), of the ablations, and of success and latency against
+particle count. The report names the commit(s) the episodes ran on and flags a table that mixes
+commits or ran on a tree with uncommitted changes.
 """
 
 from __future__ import annotations
 
+import math
 import re
 from collections import defaultdict
 from pathlib import Path
@@ -15,6 +19,42 @@ from vls.evaluation.harness import _median, read_records, wilson
 from vls.evaluation.methods import ABLATIONS
 
 ORDER = ("base", "no-prior", "itps", "dynaguide", "vls", *ABLATIONS)
+REFERENCES = ("vls", "base", "no-prior")
+
+
+def mcnemar(b: int, c: int) -> float:
+    """Two-sided exact McNemar p for b and c discordant pairs (binomial, p = 1/2)."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2 ** n
+    return min(1.0, 2 * tail)
+
+
+def paired(recs: list[dict], method: str, reference: str) -> tuple[int, int, int, float]:
+    """(pairs, b = method only, c = reference only, p) over episodes sharing task and seed."""
+    def outcomes(m: str) -> dict[tuple, bool]:
+        return {(r["task"], r["seed"]): bool(r["success"]) for r in recs if r["method"] == m}
+
+    mine, ref = outcomes(method), outcomes(reference)
+    keys = mine.keys() & ref.keys()
+    b = sum(mine[k] and not ref[k] for k in keys)
+    c = sum(ref[k] and not mine[k] for k in keys)
+    return len(keys), b, c, mcnemar(b, c)
+
+
+def provenance(records: list[dict]) -> list[str]:
+    """Lines naming the commits the episodes ran on, with a warning where the code is mixed."""
+    commits = sorted({str(r.get("commit", "unrecorded")) for r in records})
+    dirty = sum(1 for r in records if r.get("dirty"))
+    lines = [f"Code: commit{'s' if len(commits) > 1 else ''} "
+             + ", ".join(f"`{c[:12]}`" for c in commits) + "."]
+    if len(commits) > 1:
+        lines.append(f"**Warning: these episodes ran on {len(commits)} different commits "
+                     "(or some are unrecorded); a table should come from one.**")
+    if dirty:
+        lines.append(f"**Warning: {dirty} episode(s) ran on a tree with uncommitted changes.**")
+    return lines
 
 
 def _order(methods: set[str]) -> list[str]:
@@ -53,7 +93,7 @@ def write_report(run_dir: str | Path, figures: bool = True) -> Path:
     policies = ", ".join(sorted({r["policy"] for r in records}))
     lines = [f"# Evaluation report: {run_dir.name}", "",
              f"{len(records)} episodes; suite(s) {suites}; policy {policies}. Cells: success rate "
-             "(successes / episodes, 95 % Wilson interval in %).", ""]
+             "(successes / episodes, 95 % Wilson interval in %).", "", *provenance(records), ""]
     for ood, recs in sorted(by_ood.items()):
         methods = _order({r["method"] for r in recs})
         groups = sorted({r["group"] for r in recs})
@@ -79,6 +119,7 @@ def write_report(run_dir: str | Path, figures: bool = True) -> Path:
             lines.append(f"| {t} | " + " | ".join(
                 f"{sum(r['success'] for r in cell[(m, t)])}/{len(cell[(m, t)])}"
                 if cell[(m, t)] else "-" for m in methods) + " |")
+        lines += _paired_table(recs, methods)
         if figures:
             lines += [""] + [f"![{p.stem}]({p.name})" for p in _figures(run_dir, ood, methods,
                                                                          tasks, cell)]
@@ -86,6 +127,23 @@ def write_report(run_dir: str | Path, figures: bool = True) -> Path:
     out = run_dir / "report.md"
     out.write_text("\n".join(lines) + "\n")
     return out
+
+
+def _paired_table(recs: list[dict], methods: list[str]) -> list[str]:
+    refs = [m for m in REFERENCES if m in methods]
+    if not refs or len(methods) < 2:
+        return []
+    lines = ["", "Paired exact McNemar tests (episodes paired by task and seed): b = the method "
+             "succeeds where the reference fails, c = the reverse.", "",
+             "| method | " + " | ".join(f"vs {r}: b / c (pairs), p" for r in refs) + " |",
+             "|---" * (len(refs) + 1) + "|"]
+    for m in methods:
+        cells = []
+        for r in refs:
+            n, b, c, p = paired(recs, m, r)
+            cells.append("-" if m == r or n == 0 else f"{b} / {c} ({n}), {p:.3g}")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _rate(recs: list[dict]) -> float:
