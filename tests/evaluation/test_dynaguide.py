@@ -1,4 +1,4 @@
-"""The DynaGuide-style baseline: its dynamics model, its goal reward, its checkpoint."""
+"""The DynaGuide baseline: its dynamics model, its guidance signal, its checkpoint, its runner."""
 
 import json
 import shutil
@@ -10,54 +10,59 @@ import torch
 pytest.importorskip("mujoco")
 
 from vls.envs.tabletop.env import TabletopEnv
-from vls.evaluation.dynaguide import DynaGuideObjective, load_dynamics, train_dynamics
-from vls.evaluation.episode import EpisodeSpec, action_space, run_episode
+from vls.evaluation.dynaguide import (
+    DynaGuideObjective,
+    guidance_value,
+    load_dynamics,
+    sanity_check,
+    train_dynamics,
+)
+from vls.evaluation.episode import EpisodeSpec, run_episode
 from vls.training import checkpoint
 
 
-def test_the_goal_reward_prefers_the_expert_s_next_chunk():
-    dyn = load_dynamics("tabletop-dynamics")
-    space = action_space("tabletop", checkpoint.load("tabletop-play-diffusion"))
-    wins = 0
-    for seed in range(4):
-        env = TabletopEnv("open-drawer")
-        obs0, _ = env.reset(seed=seed)
-        expert = env.expert(seed)
-        obs = obs0
-        for _ in range(30):  # the hand is at the handle
-            obs, *_ = env.step(expert.get_action(obs))
-        state = obs.copy()
-        chunk = []
-        for _ in range(16):
-            a = expert.get_action(obs)
-            chunk.append(a)
-            obs, *_ = env.step(a)
-        good = torch.tensor(np.stack(chunk))
-        bad = good.clone()
-        bad[:, :3] *= -1  # the same motion, the other way
-        objective = DynaGuideObjective(dyn, "open-drawer", lambda s=state: s, obs0)
-        reward = objective.stage_reward(0, space, torch.tensor(state[:3]))
-        r = reward(_normalise(space, torch.stack([good, bad])))  # chunks in policy units
-        wins += int(r[0] > r[1])
-    assert wins >= 3
+def _collect(out, tasks, n, seed):
+    from vls.envs.demos import collect
+
+    collect(lambda name: TabletopEnv(name), tasks, n, seed, out, "tabletop", "none", noise=0.1,
+            progress=False)
 
 
-def _normalise(space, chunk):
-    scale = torch.tensor(space.normalizer.scale)
-    return (chunk - torch.tensor(space.normalizer.offset)) / scale
+def test_guidance_is_the_reference_logsumexp():
+    goals = torch.tensor([[0.0, 0.0], [3.0, 4.0]])
+    pred = torch.tensor([[0.0, 0.0], [30.0, 40.0]])
+    v = guidance_value(pred, goals, alpha=5.0)
+    assert torch.allclose(v, torch.logsumexp(-torch.cdist(goals, pred) / 5.0, dim=0))
+    assert v[0] > v[1]
+
+
+def test_on_held_out_demos_the_expert_scores_above_base_and_the_gradient_points_to_it(tmp_path):
+    """The check that would have caught the old bug (a flat reward, a gradient at random): at
+    the start of held-out demonstrations (seeds the model never saw), where the play policy does
+    not yet know which task is wanted, the expert's chunk scores above the base policy's samples
+    and dG/da at the samples points towards the expert's chunk."""
+    _collect(tmp_path / "held", ["open-drawer", "lift-red", "press-button", "lever-up"], 2, 3000)
+    r = sanity_check(load_dynamics("tabletop-dynamics"), checkpoint.load("tabletop-play-diffusion"),
+                     tmp_path / "held", until=32)
+    assert r["win"] > 0.55 and r["margin"] > 0 and r["cosine"] > 0.05, r
 
 
 def test_training_saves_a_checked_model(tmp_path):
-    from vls.envs.demos import collect
-
-    collect(lambda n: TabletopEnv(n), ["press-button", "lift-red"], 3, 0, tmp_path / "d",
-            "tabletop", "none", noise=0.1, progress=False)
-    meta = train_dynamics(tmp_path / "d", tmp_path / "m", steps=200, progress=False)
+    _collect(tmp_path / "d", ["press-button", "lift-red"], 3, 0)
+    _collect(tmp_path / "g", ["press-button", "lift-red"], 2, 100)
+    meta = train_dynamics(tmp_path / "d", tmp_path / "g", tmp_path / "m", steps=200,
+                          progress=False)
     assert meta["val_loss"] < meta["first_loss"] and meta["tasks"] == ["lift-red", "press-button"]
+    assert meta["play_demos"] == {"lift-red": 3, "press-button": 3}
     dyn = load_dynamics(tmp_path / "m")
-    assert set(dyn.goals) == {"lift-red", "press-button"} and dyn.goals["lift-red"].shape[1] == 13
+    assert dyn.goals["lift-red"].shape == (2, 13)
+    # goal embeddings are the embeddings of the goal demonstrations' last observations
+    from vls.training.data import read_episodes
+
+    last = [s[-1] for s, _, t in read_episodes(tmp_path / "g") if t == "lift-red"]
+    assert torch.allclose(dyn.goals["lift-red"], dyn.embed(torch.tensor(np.stack(last))))
     with pytest.raises(ValueError, match="no goal examples"):
-        DynaGuideObjective(dyn, "open-drawer", lambda: None, np.zeros(41))
+        DynaGuideObjective(dyn, "open-drawer", None)
     bad = tmp_path / "bad"
     shutil.copytree(tmp_path / "m", bad)
     data = bytearray((bad / "model.safetensors").read_bytes())
@@ -71,10 +76,18 @@ def test_training_saves_a_checked_model(tmp_path):
         load_dynamics(bad)
 
 
+def test_the_bundled_model_was_trained_on_the_play_data():
+    meta = load_dynamics("tabletop-dynamics").meta
+    # 120 collected per task, as for the play policy (a failed expert episode is dropped)
+    assert min(meta["play_demos"].values()) >= 115 and len(meta["play_demos"]) == 16
+    assert meta["noised"] and meta["alpha"] == 30.0 and meta["scale"] == 1.5
+
+
 def test_dynaguide_episode_and_suite_check():
     rec = run_episode(EpisodeSpec("tabletop", "open-drawer", "position", 2, "dynaguide",
                                   "tabletop-play-diffusion", max_steps=16), trace=True)
     assert rec["stages"] == 1 and len(rec["trace"]) == 2 and rec["reward_synthesis_calls"] == 0
+    assert all(np.isfinite(r["guidance"]) and r["grad_rms"] > 0 for r in rec["trace"])
     assert "tabletop-dynamics" not in checkpoint.bundled_names()  # not a policy
     with pytest.raises(ValueError, match="dynamics model of the metaworld"):
         run_episode(EpisodeSpec("metaworld", "reach", "none", 0, "dynaguide",

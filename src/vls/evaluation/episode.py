@@ -28,7 +28,7 @@ from typing import Any
 
 import torch
 
-from vls.control import StateKeypoints, VLSController
+from vls.control import VLSController
 from vls.envs.suites import get_suite
 from vls.evaluation.grounding import keypoint_source
 from vls.evaluation.methods import get_method, unlearned_prior
@@ -167,16 +167,15 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
         record["vlm"] = spec.vlm
     runner: PolicyRunner
     program = fallback = manager = vlm_cams = kp_cams = None
+    baseline = None  # a baseline's own runner (dynaguide.py, itps.py): no stages, no triggers
     if method.program == "dynaguide":
-        from vls.evaluation.dynaguide import DynaGuideObjective, load_dynamics
+        from vls.evaluation.dynaguide import dynaguide_runner, load_dynamics
 
         if spec.suite not in DYNAMICS:
             raise ValueError(f"dynaguide needs a dynamics model of the {spec.suite} suite; "
                              f"bundled: {sorted(DYNAMICS)}")
-        source = StateKeypoints(env)
-        source.table()
-        program = DynaGuideObjective(load_dynamics(DYNAMICS[spec.suite]), spec.task, env.state,
-                                     obs)
+        baseline = dynaguide_runner(ckpt, load_dynamics(DYNAMICS[spec.suite]), spec.task,
+                                    action_space(spec.suite, ckpt), spec.seed)
     elif method.steered:
         # a model reads all grounded keypoints off the image; the compiler one per object
         kinds = ("centre",) if spec.vlm == "offline" else ("centre", "surface")
@@ -195,7 +194,11 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
                 program = target_program(program, ckpt.config.horizon)
         except (CompileError, RewardProgramError, GroundingError) as e:
             record["program_error"] = str(e)
-    if program is not None:
+    if baseline is not None:
+        runner = baseline
+        runner.reset(spec.seed)
+        record["stages"] = 1
+    elif program is not None:
         prior = unlearned_prior(ckpt, method.controller.steer_eta) if method.prior else None
         runner = VLSController(ckpt, method.steering, action_space(spec.suite, ckpt),
                                method.controller, manager=manager, seed=spec.seed,
@@ -242,6 +245,8 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
                           stage_decision_fallbacks=manager.fallbacks)
         if trace:
             record["trace"] = runner.trace
+    elif baseline is not None and trace:
+        record["trace"] = runner.trace
     return record
 
 

@@ -7,14 +7,18 @@
   itps             ITPS-style: guidance of the path's end towards the instruction's target
                    keypoint, the stochastic-sampling inner MCMC, one stage, no FK, no repulsion,
                    fixed strength
-  dynaguide        DynaGuide-style: guidance towards the task's goal examples through a dynamics
-                   model learned on the play data (state features; see dynaguide.py), one
-                   objective, no FK, no repulsion, no MCMC, fixed strength (tabletop only)
+  dynaguide        DynaGuide as its authors run it (dynaguide.py): a dynamics model learned on the
+                   play data predicts the embedding of the demonstration's last observation from
+                   (observation, chunk); guidance = scale x the raw gradient at the noisy action of
+                   logsumexp(-||goal_j - prediction|| / alpha) over the task's goal embeddings
+                   (last steps of held-out demonstrations); one sample, 4 stochastic-sampling
+                   passes per level, no stages / FK / repulsion / adaptive strength (tabletop;
+                   features: simulator scene state in place of DINOv2)
   vls              the paper's method: stage programs, gradient guidance, RBF repulsion, inner
                    MCMC, FK resampling, adaptive strength, Schmitt-trigger stage switching
   vls-no-grad / vls-no-fk / vls-no-rbf   one steering term removed
   vls-no-adaptive  lambda fixed at lambda_max / 2 (the adaptive schedule's first-chunk value)
-  vls-no-schmitt   memoryless thresholds instead of the hysteresis trigger
+  vls-no-schmitt   the trigger without its hysteresis band (one threshold, same retry rules)
   vls-pN           `vls` with N particles (the particle-count sweep)
 """
 
