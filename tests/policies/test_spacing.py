@@ -82,3 +82,14 @@ def test_the_ddim_step_for_uneven_spacing_is_diffusers_update(eta):
         torch.testing.assert_close(ours, theirs, rtol=1e-6, atol=1e-6)
         x = theirs
     assert not diffusion("ddim", 60)._diffusers_ddim  # uneven: vls's update runs
+
+
+def test_checkpoints_sample_with_the_spacing_they_record():
+    from vls.training.checkpoint import build_network, build_policy
+    from vls.training.config import TrainConfig
+
+    cfg = TrainConfig(obs_dim=3, action_dim=2, num_steps=8, channels=(8, 16), emb_dim=8)
+    assert cfg.timestep_spacing == "trailing"
+    assert build_policy(cfg, build_network(cfg)).timestep(0) == 99
+    lerobot_like = cfg.replace(timestep_spacing="leading")  # as vls eval records a LeRobot one
+    assert build_policy(lerobot_like, build_network(lerobot_like)).timestep(0) == 84

@@ -42,7 +42,10 @@ def build_policy(cfg: TrainConfig, net: TemporalConvDenoiser
     sched = make_scheduler(cfg.sampler, cfg.num_train_timesteps,
                            timestep_spacing=cfg.timestep_spacing)
     eta = cfg.eta if cfg.sampler == "ddim" else 0.0
-    return DiffusionPolicy(net, sched, cfg.num_steps, cfg.horizon, cfg.action_dim, eta=eta)
+    # vls trains and samples with trailing spacing, from the top noise level; a checkpoint that
+    # records another (a LeRobot policy, leading) is sampled as its own sampler samples it
+    return DiffusionPolicy(net, sched, cfg.num_steps, cfg.horizon, cfg.action_dim, eta=eta,
+                           strict_start=cfg.timestep_spacing == "trailing")
 
 
 @dataclass
