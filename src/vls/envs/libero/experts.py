@@ -132,6 +132,23 @@ class Scene:
                 best = min(best, -float(depth.max()))
         return best
 
+    def box_overlap(self, lo: np.ndarray, hi: np.ndarray, skip: str | tuple[str, ...]) -> float:
+        """Minus the deepest overlap (metres, along the axis where it is shallowest) of the
+        box [lo, hi] with any other object's or fixture's collision-geom bounding box; +inf
+        when it overlaps none."""
+        raw = self.env.raw
+        skip = (skip,) if isinstance(skip, str) else skip
+        worst = np.inf
+        for n in (*raw.objects_dict, *raw.fixtures_dict):
+            if n in skip:
+                continue
+            for g in self.geoms(n):
+                a, b = bounding_box(self.m, self.d, [g])
+                depth = float(np.min(np.minimum(hi, b) - np.maximum(lo, a)))
+                if depth > 0:
+                    worst = min(worst, -depth)
+        return worst
+
     def closing_dir(self) -> np.ndarray:
         """Unit xy direction along which the fingers close, now."""
         v = (self.d.body("gripper0_leftfinger").xpos - self.d.body("gripper0_rightfinger").xpos)
@@ -146,6 +163,9 @@ class Expert:
         self.pointing_down = self.scene.hand_rot()  # the start orientation
         self.down = self.pointing_down  # the orientation held (yaw aside); drawers: level
         self.closing0 = self.scene.closing_dir()  # the fingers' closing direction at yaw 0
+        # set by the drawer skills: an open drawer may overhang the next object, so the next
+        # pick also checks room above its grasp and travels high before it descends
+        self.after_fixture = False
         self.yaw = 0.0
         self.grip = OPEN
         self.plan = self._skills()
@@ -211,6 +231,24 @@ class Expert:
         q = float(s.d.qpos[s.m.jnt_qposadr[j.id]])
         return abs(opened - q) > 0.5 * abs(opened)
 
+    def _overhead_escape(self, obj: str) -> np.ndarray | None:
+        """The shortest xy slide (along x or y, metres) that takes `obj` from under any other
+        body's collision geoms within 25 cm above it (an open drawer over a bowl), with 2 cm to
+        spare; None when nothing is overhead."""
+        s, raw = self.scene, self.env.raw
+        lo, hi = s.box(obj)
+        boxes = [bounding_box(s.m, s.d, [g]) for n in (*raw.objects_dict, *raw.fixtures_dict)
+                 if n != obj for g in s.geoms(n)]
+        over = [(a, b) for a, b in boxes if a[2] > hi[2] and a[2] < hi[2] + 0.25
+                and (a[:2] < hi[:2]).all() and (b[:2] > lo[:2]).all()]
+        if not over:
+            return None
+        ulo = np.min([a for a, _ in over], axis=0)
+        uhi = np.max([b for _, b in over], axis=0)
+        moves = [np.array([uhi[0] - lo[0] + 0.02, 0.0]), np.array([ulo[0] - hi[0] - 0.02, 0.0]),
+                 np.array([0.0, uhi[1] - lo[1] + 0.02]), np.array([0.0, ulo[1] - hi[1] - 0.02])]
+        return min(moves, key=lambda v: float(np.linalg.norm(v)))
+
     def _drawer_out(self, region: str) -> np.ndarray | None:
         """Unit xy direction in which the drawer holding `region` comes out; None if the region
         is not in a drawer (a site on a slide joint)."""
@@ -228,17 +266,31 @@ class Expert:
         return out / max(np.linalg.norm(out), 1e-9)
 
     def _hand_room(self, site: np.ndarray, closing: np.ndarray, skip: str | tuple[str, ...],
-                   fingers: bool = True) -> float:
+                   fingers: bool = True, dense: bool = False) -> float:
         """Clearance (metres) of the hand's collision box (+-10 cm along the closing direction,
         3-12 cm above the grip site; measured on robosuite's Panda hand) and, with `fingers`,
         of the two open fingers, for the grip site at `site` closing along `closing` (xy)."""
         c = np.array([*closing, 0.0])
         e = np.array([-closing[1], closing[0], 0.0])
-        pts = [site + u * c + v * e + [0, 0, w] for u in (-0.1, -0.05, 0.0, 0.05, 0.1)
-               for v in (-0.025, 0.035) for w in (0.04, 0.11)]
+        us, vs, ws = ((-0.1, -0.05, 0.0, 0.05, 0.1), (-0.025, 0.035), (0.04, 0.11)) \
+            if not dense else (np.linspace(-0.1, 0.1, 9), (-0.025, 0.005, 0.035),
+                               (0.04, 0.075, 0.11))  # dense: a drawer's walls are 5 mm thin
+        pts = [site + u * c + v * e + [0, 0, w] for u in us for v in vs for w in ws]
         if fingers:
             pts += [site + u * c + [0, 0, w] for u in (-0.05, 0.05) for w in (0.0, 0.04)]
-        return self.scene.clearance(np.array(pts), skip)
+        room = self.scene.clearance(np.array(pts), skip)
+        if dense:  # and the hand box against every geom's box: thin walls pierce between points
+            corners = np.array([site + u * c + v * e + [0, 0, w] for u in (-0.1, 0.1)
+                                for v in (-0.027, 0.037) for w in (0.03, 0.123)])
+            room = min(room, self.scene.box_overlap(corners.min(0), corners.max(0), skip))
+        return room
+
+    def _room_above(self, hand: np.ndarray, closing: np.ndarray, obj: str) -> float:
+        """After a drawer skill: the hand's room 10 cm above the grasp, where it comes down
+        (an open drawer may overhang the object); otherwise no constraint."""
+        if not self.after_fixture:
+            return np.inf
+        return self._hand_room(hand + [0, 0, 0.10], closing, obj, fingers=False, dense=True)
 
     def _reach_cost(self, *hands: np.ndarray) -> float:
         """Metres beyond comfortable reach (0.74 m in xy from the arm's base, where the Panda
@@ -282,34 +334,40 @@ class Expert:
                             key=abs):
                 hand = np.array([*(centre[:2] + u * along), z])
                 room = min(self._hand_room(hand, closing, obj),
-                           self._hand_room(at_place(hand, z), closing, at_skip, fingers=False))
+                           self._hand_room(at_place(hand, z), closing, at_skip, fingers=False),
+                           self._room_above(hand, closing, obj))
                 score = min(room, 0.015) - 2.0 * self._reach_cost(hand, at_place(hand, z))
                 if best is None or score > best[0] + 1e-4:
                     best = (score, hand)
             return best[1], yaw
         # by the rim: the wall between the fingers, fingers closing radially, on the side with
         # the most room for the outer finger and the hand (drawers, cabinets, neighbours), within
-        # reach at the grasp and at the place
+        # reach at the grasp and at the place; the four diagonal sides too when none of the
+        # four straight ones has 1 cm of room (an open drawer on one side, a bottle on another)
         z = max(hi[2] - 0.02, lo[2] + FINGER_DOWN_M)
         best = None
-        for turn in (0.0, np.pi / 2):
-            d = _rz(turn)[:2, :2] @ c
-            for side in (d, -d):
-                rim = centre[:2] + side * (0.5 * narrow - 0.012)
-                outer = rim + side * 0.045
-                probe = np.array([[*outer, z], [*outer, z + 0.04], [*rim, z + 0.08],
-                                  [*(rim - side * 0.045), z + 0.06]])
-                hand = np.array([*rim, z])
-                room = min(s.clearance(probe, obj),
-                           self._hand_room(hand, side, obj, fingers=False),
-                           self._hand_room(at_place(hand, z), side, at_skip, fingers=False))
-                # a quarter turn of the hand costs reach: take it only for 1 cm more room;
-                # beyond 3 cm more room is no better
-                score = min(room, 0.03) - (0.01 if turn else 0.0) \
-                    - 2.0 * self._reach_cost(hand, at_place(hand, z))
-                if best is None or score > best[0]:
-                    best = (score, rim, self.yaw + turn)
-        _, rim, yaw = best
+        for turns in ((0.0, np.pi / 2), (np.pi / 4, 3 * np.pi / 4)):
+            if best is not None and best[3] >= 0.01:
+                break
+            for turn in turns:
+                d = _rz(turn)[:2, :2] @ c
+                for side in (d, -d):
+                    rim = centre[:2] + side * (0.5 * narrow - 0.012)
+                    outer = rim + side * 0.045
+                    probe = np.array([[*outer, z], [*outer, z + 0.04], [*rim, z + 0.08],
+                                      [*(rim - side * 0.045), z + 0.06]])
+                    hand = np.array([*rim, z])
+                    room = min(s.clearance(probe, obj),
+                               self._hand_room(hand, side, obj, fingers=False),
+                               self._hand_room(at_place(hand, z), side, at_skip, fingers=False),
+                               self._room_above(hand, side, obj))
+                    # a turn of the hand costs reach: take it only for 1 cm more room; beyond
+                    # 3 cm more room is no better
+                    score = min(room, 0.03) - (0.01 if turn else 0.0) \
+                        - 2.0 * self._reach_cost(hand, at_place(hand, z))
+                    if best is None or score > best[0]:
+                        best = (score, rim, self.yaw + turn, room)
+        _, rim, yaw, _ = best
         return np.array([rim[0], rim[1], z]), float((yaw + np.pi / 2) % np.pi - np.pi / 2)
 
     def _yaw_for(self, axis: np.ndarray) -> float:
@@ -344,9 +402,16 @@ class Expert:
         grasp, self.yaw = self._grasp(obj, xy, surface + 0.02, target)
         self.grip = OPEN
         above = grasp + [0, 0, 0.10]
+        if self.after_fixture:
+            yield from self.move(np.array([*above[:2], max(above[2], s.hand()[2])]), tol=0.02,
+                                 budget=60)
         yield from self.move(above, tol=0.02, budget=60)
         yield from self.move(grasp, speed=0.5, tol=0.005, budget=50)
         yield from self.hold(CLOSE, 12)
+        escape = self._overhead_escape(obj)
+        if escape is not None:  # slide out from under it before lifting
+            yield from self.move(s.hand() + [0, 0, 0.015], speed=0.5, budget=15)
+            yield from self.move(s.hand() + [*escape, 0.0], speed=0.5, budget=40)
         lo, _ = s.box(obj)
         below = s.hand()[2] - lo[2]  # the object's bottom under the grip site
         sites, raw = self.env.raw.object_sites_dict, self.env.raw
@@ -501,6 +566,7 @@ class Expert:
         yield from self.move(np.array([*s.hand()[:2], max(s.hand()[2], top) + 0.10]),
                              tol=0.02, budget=40)
         yield from self._point_down()
+        self.after_fixture = True
 
     def _level(self, out: np.ndarray) -> np.ndarray:
         """The level hand facing a drawer that comes out along `out` (xy): approach axis
