@@ -45,8 +45,9 @@ done
 
 # The DynaGuide baseline's dynamics model (issue 21; about 90 s on one core): the same play data
 # as the play policy (120 demonstrations per task, seeds 0..119), goal embeddings from 20 held-out
-# demonstrations per task (seeds 1000..1019); 3000 steps, batch 512, noised chunks, dropout 0.2.
-$VLS collect --suite tabletop --tasks all --episodes 20 --seed 1000 --noise 0.1 \
+# demonstrations per task (seeds 5000..5019, apart from the evaluation seeds 1000..); 3000 steps,
+# batch 512, noised chunks, dropout 0.2.
+$VLS collect --suite tabletop --tasks all --episodes 20 --seed 5000 --noise 0.1 \
   --out "$WORK/goals-tabletop" --json
 OMP_NUM_THREADS=1 $VLS_PY -c "from vls.evaluation.dynaguide import train_dynamics; \
 train_dynamics('$WORK/demos-tabletop', '$WORK/goals-tabletop', '$DEST/tabletop-dynamics', \
