@@ -9,9 +9,19 @@ import time
 from pathlib import Path
 
 DEFAULT_POLICY = {"metaworld": "metaworld-{task}-diffusion", "tabletop": "tabletop-play-diffusion"}
-# tasks where steering rescues the play policy under `position` (BENCHMARKS.md), and one lift
+# Seeds: 1000-1999 are the dev range (tuning, traces; `vls eval`'s default start), 2000 and up
+# the test range (tables, the demo). Demonstrations use 0, 1, ...
+DEV_SEED, TEST_SEED = 1000, 2000
+# The demo's tasks are a showcase of four task kinds, chosen from the full tabletop `position`
+# table (BENCHMARKS.md): two articulated parts (vls near 100 %, but no-prior does as well), a push
+# (vls well ahead of no-prior) and a lift (hard for every method). Not a sample of the
+# benchmark, and the demo says so.
 DEMO_TASKS = "open-drawer,lever-down,push-pink-right,lift-red"
 DEMO_METHODS = ("base", "no-prior", "vls")  # no-prior: the validity control (DESIGN.md)
+# the full table the demo's figures are to be read against (BENCHMARKS.md, tabletop `position`,
+# all 16 tasks, 20 seeds each, commit eaca805, keypoints from the simulator: oracle)
+FULL_TABLE = ("full tabletop `position` table (16 tasks x 20 seeds, commit eaca805, oracle "
+              "keypoints): vls 77 %, no-prior 54 %, itps 35 %, base 0 %")
 VLM_HELP = ("who writes the reward programs and decides stages: offline (the compiler) | "
             "openai:MODEL | anthropic:MODEL | openai-compatible:BASE_URL,MODEL | replay:DIR "
             "(DIR: an earlier run's OUT/vlm-cache); requests are cached in OUT/vlm-cache")
@@ -143,6 +153,13 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"  {t:22s} " + "   ".join(f"{m} {row[m]}/{args.episodes}" for m in DEMO_METHODS))
     print("A steering gain counts only where vls beats both base and no-prior (the same rewards "
           "on an unlearned prior).")
+    if args.tasks == DEMO_TASKS:
+        print("These tasks are a showcase of four task kinds, chosen from the full table: two "
+              "parts (where no-prior does as well as vls), a push (vls ahead) and a lift (hard "
+              "for every method).")
+    print(f"Seeds {args.seed}..{args.seed + args.episodes - 1} "
+          f"({'test' if args.seed >= TEST_SEED else 'dev, tuning'} range). Read the figures "
+          f"against the {FULL_TABLE}.")
     report = write_report(out)
     args.tasks = args.tasks.split(",")[0]
     videos = _videos(args, ["base", "vls"])
@@ -195,7 +212,9 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
     demo.add_argument("--tasks", default=DEMO_TASKS)
     demo.add_argument("--episodes", type=positive, default=2, help="per task and method")
     demo.add_argument("--ood", default="position")
-    demo.add_argument("--seed", type=non_negative, default=1000)
+    demo.add_argument("--seed", type=non_negative, default=TEST_SEED,
+                      help=f"first seed (default {TEST_SEED}: the test range; "
+                           f"{DEV_SEED}-{TEST_SEED - 1} is for tuning)")
     demo.add_argument("--workers", type=positive, default=2)
     demo.add_argument("--max-steps", type=positive, default=None, help=argparse.SUPPRESS)
     demo.add_argument("--out", default=None, help="default runs/demo-<time>")
