@@ -93,7 +93,10 @@ def test_methods_parse_and_refuse_unknown():
     assert parse_methods("base,vls", "1,5") == ["base", "vls", "vls-p1", "vls-p5"]
     assert get_method("vls-p1").steering.fk is False
     assert get_method("vls-no-grad").steering.guidance_scale == 0.0
-    assert get_method("itps").program == "target" and not get_method("itps").steering.fk
+    assert get_method("itps-target").program == "target"
+    assert not get_method("itps-target").steering.fk
+    assert get_method("itps").program == "itps" and get_method("itps").particles == 1
+    assert get_method("itps-b10").particles == 10
     with pytest.raises(MethodError, match="unknown method"):
         parse_methods("vls,magic")
     with pytest.raises(MethodError, match="integers"):

@@ -190,6 +190,12 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
             else:
                 program, fallback, manager, vlm_cams = _vlm_reasoning(
                     spec, method, env, source, table, instruction, ckpt.config.horizon, record)
+            if method.program == "itps":  # the user's target point (itps.py)
+                from vls.evaluation.itps import itps_runner, user_target
+
+                baseline = itps_runner(ckpt, action_space(spec.suite, ckpt), source,
+                                       user_target(program), spec.seed, batch=method.particles,
+                                       tcp_offset=suite.tcp_offset)
             if method.program == "target":
                 program = target_program(program, ckpt.config.horizon)
         except (CompileError, RewardProgramError, GroundingError) as e:

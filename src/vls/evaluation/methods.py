@@ -4,9 +4,14 @@
   no-prior         the `vls` controller and rewards on an unlearned prior: the exact denoiser of
                    N(0, I) over normalised chunks, through the same sampler. A steering gain
                    counts only where `vls` beats both `base` and this (DESIGN.md).
-  itps             ITPS-style: guidance of the path's end towards the instruction's target
-                   keypoint, the stochastic-sampling inner MCMC, one stage, no FK, no repulsion,
-                   fixed strength
+  itps             ITPS as its authors run it (itps.py): the user's target point (the object the
+                   instruction names), guidance eps + 60 grad(mean_t ||p_t - target||) at the
+                   noisy sample, stochastic sampling (4 passes per level), one sample; released
+                   once the hand is within 4 cm (the frozen policy then runs unguided)
+  itps-b10         the same with 10 samples per chunk, the lowest-cost one executed (more than
+                   ITPS uses: labelled)
+  itps-target      the earlier ITPS-style row: the path's end guided to the target keypoint for
+                   the whole episode, unit-RMS gradients at lambda 10, MCMC, best of 10
   dynaguide        DynaGuide as its authors run it (dynaguide.py): a dynamics model learned on the
                    play data predicts the embedding of the demonstration's last observation from
                    (observation, chunk); guidance = scale x the raw gradient at the noisy action of
@@ -35,8 +40,8 @@ from vls.policies.diffusion import make_scheduler
 from vls.steering import SteeringConfig, preset
 from vls.training.checkpoint import Checkpoint, build_policy
 
-BASE_METHODS = ("base", "no-prior", "itps", "dynaguide", "vls", "vls-no-grad", "vls-no-fk",
-                "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt")
+BASE_METHODS = ("base", "no-prior", "itps", "itps-b10", "itps-target", "dynaguide", "vls",
+                "vls-no-grad", "vls-no-fk", "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt")
 ABLATIONS = ("vls-no-grad", "vls-no-fk", "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt")
 
 
@@ -50,7 +55,8 @@ class Method:
     steered: bool = True
     steering: SteeringConfig = field(default_factory=lambda: preset("vls"))
     controller: ControllerConfig = field(default_factory=ControllerConfig)
-    program: str = "stages"  # "stages" (compiled program) | "target" (ITPS) | "dynaguide"
+    program: str = "stages"  # "stages" | "itps" | "target" (itps-target) | "dynaguide"
+    particles: int = 1  # samples per chunk of a baseline's own runner (itps)
     prior: bool = False  # steer N(0, I) instead of the policy (no-prior)
 
 
@@ -66,8 +72,11 @@ def get_method(name: str) -> Method:
     table = {
         "base": Method("base", steered=False),
         "no-prior": Method("no-prior", prior=True),
-        "itps": Method("itps", steering=preset("vls", fk=False, repulsion_scale=0.0),
-                       controller=ControllerConfig(adaptive=False), program="target"),
+        "itps": Method("itps", program="itps"),
+        "itps-b10": Method("itps-b10", program="itps", particles=10),
+        "itps-target": Method("itps-target", steering=preset("vls", fk=False,
+                                                             repulsion_scale=0.0),
+                              controller=ControllerConfig(adaptive=False), program="target"),
         "dynaguide": Method("dynaguide", steering=preset("vls", fk=False, repulsion_scale=0.0,
                                                          mcmc_steps=1),
                             controller=ControllerConfig(adaptive=False), program="dynaguide"),
