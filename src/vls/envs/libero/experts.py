@@ -342,12 +342,13 @@ class Expert:
             return best[1], yaw
         # by the rim: the wall between the fingers, fingers closing radially, on the side with
         # the most room for the outer finger and the hand (drawers, cabinets, neighbours), within
-        # reach at the grasp and at the place; the four diagonal sides too when none of the
-        # four straight ones has 1 cm of room (an open drawer on one side, a bottle on another)
+        # reach at the grasp and at the place; after a drawer skill, the four diagonal sides too
+        # when none of the four straight ones has 1 cm of room (the open drawer on one side, a
+        # bottle on another)
         z = max(hi[2] - 0.02, lo[2] + FINGER_DOWN_M)
         best = None
         for turns in ((0.0, np.pi / 2), (np.pi / 4, 3 * np.pi / 4)):
-            if best is not None and best[3] >= 0.01:
+            if best is not None and (best[3] >= 0.01 or not self.after_fixture):
                 break
             for turn in turns:
                 d = _rz(turn)[:2, :2] @ c
@@ -408,7 +409,7 @@ class Expert:
         yield from self.move(above, tol=0.02, budget=60)
         yield from self.move(grasp, speed=0.5, tol=0.005, budget=50)
         yield from self.hold(CLOSE, 12)
-        escape = self._overhead_escape(obj)
+        escape = self._overhead_escape(obj) if self.after_fixture else None
         if escape is not None:  # slide out from under it before lifting
             yield from self.move(s.hand() + [0, 0, 0.015], speed=0.5, budget=15)
             yield from self.move(s.hand() + [*escape, 0.0], speed=0.5, budget=40)
