@@ -52,10 +52,12 @@ def get_suite(name: str) -> Suite:
         from vls.envs.libero.tasks import OOD_KINDS as LIBERO_OOD
         from vls.envs.libero.tasks import suite_tasks
 
-        # OSC_POSE: a[:3] moves the controller's target by 0.05 m per unit (the arm follows
-        # with a lag; eef_gain not fitted yet); state[:3] is the grip site (the tcp)
+        # OSC_POSE: a[:3] moves the controller's target by 0.05 m per unit, re-based on the
+        # current pose each step; the grip site (state[:3], the tcp) covers 0.22 of it per step
+        # (least squares on 12 expert episodes of 60 steps over spatial, object and goal,
+        # per episode 0.20-0.24, R^2 0.87: vls.envs.libero.calibration, 2026-12-15)
         return Suite(name, suite_tasks(name), LIBERO_OOD, partial(_libero_env, name),
-                     step_m=0.05)
+                     step_m=0.05, eef_gain=0.22)
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
 
 
