@@ -18,7 +18,7 @@ from pathlib import Path
 from vls.evaluation.harness import _median, read_records, wilson
 from vls.evaluation.methods import ABLATIONS
 
-ORDER = ("base", "no-prior", "itps", "dynaguide", "vls", *ABLATIONS)
+ORDER = ("base", "no-prior", "itps", "itps-b10", "itps-target", "dynaguide", "vls", *ABLATIONS)
 REFERENCES = ("vls", "base", "no-prior")
 
 
