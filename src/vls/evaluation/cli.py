@@ -178,7 +178,7 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
                          "none | position (metaworld)")
     ev.add_argument("--methods", default="base,vls",
                     help="comma-separated: base, no-prior, itps, vls, vls-no-grad, vls-no-fk, "
-                         "vls-no-rbf, vls-no-adaptive, vls-no-schmitt, vls-pN")
+                         "vls-no-rbf, vls-no-adaptive, vls-no-schmitt, vls-sample, vls-pN")
     ev.add_argument("--particles", default=None,
                     help="particle sweep, e.g. 1,2,5,10,20 (adds vls-pN methods)")
     ev.add_argument("--episodes", type=positive, default=20, help="per task and method")

@@ -24,6 +24,8 @@
   vls-no-grad / vls-no-fk / vls-no-rbf   one steering term removed
   vls-no-adaptive  lambda fixed at lambda_max / 2 (the adaptive schedule's first-chunk value)
   vls-no-schmitt   the trigger without its hysteresis band (one threshold, same retry rules)
+  vls-sample       the executed chunk drawn by the final FK weights (the paper's selection)
+                   instead of the highest final reward (vls's `selection = best`)
   vls-pN           `vls` with N particles (the particle-count sweep)
 """
 
@@ -41,8 +43,10 @@ from vls.steering import SteeringConfig, preset
 from vls.training.checkpoint import Checkpoint, build_policy
 
 BASE_METHODS = ("base", "no-prior", "itps", "itps-b10", "itps-target", "dynaguide", "vls",
-                "vls-no-grad", "vls-no-fk", "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt")
-ABLATIONS = ("vls-no-grad", "vls-no-fk", "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt")
+                "vls-no-grad", "vls-no-fk", "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt",
+                "vls-sample")
+ABLATIONS = ("vls-no-grad", "vls-no-fk", "vls-no-rbf", "vls-no-adaptive", "vls-no-schmitt",
+             "vls-sample")
 
 
 class MethodError(ValueError):
@@ -86,6 +90,8 @@ def get_method(name: str) -> Method:
         "vls-no-rbf": Method("vls-no-rbf", steering=preset("no-rbf")),
         "vls-no-adaptive": Method("vls-no-adaptive", controller=ControllerConfig(adaptive=False)),
         "vls-no-schmitt": Method("vls-no-schmitt", controller=ControllerConfig(schmitt=False)),
+        # the paper's selection: the executed chunk drawn by the final FK weights (vls: argmax R)
+        "vls-sample": Method("vls-sample", steering=preset("vls", selection="sample")),
     }
     if name not in table:
         raise MethodError(f"unknown method {name!r}; known: {', '.join(BASE_METHODS)}, "
