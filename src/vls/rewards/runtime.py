@@ -12,8 +12,9 @@ operation (BENCHMARKS.md, `vls bench steering`: `steer_b16_program_ms`). The che
 (`vls.rewards.contained`) keeps its OS memory cap as a second wall.
 
 What bounds one call (`Limits`):
-- Tensor work. `Guard` is active for the whole call (the program and the primitives it calls)
-  and sees every torch function, tensor method and operator *before* it runs. From the
+- Tensor work. `Guard` (`vls.rewards.tensor_guard`) is active for the whole call (the program
+  and the primitives it calls) and sees every torch function, tensor method and operator
+  *before* it runs. From the
   arguments' shapes it bounds the result: broadcasting, concatenation, `expand`, factories
   (positional and keyword sizes), advanced indexing and contractions (matmul, einsum, cdist:
   shapes from a dry run on the meta device, multiply-adds counted as work). No tensor may hold
