@@ -33,6 +33,7 @@ def test_record_fields():
         assert key in rec
     assert rec["steps"] == 16 and len(rec["chunk_ms"]) == 2 and rec["reward_synthesis_calls"] == 1
     assert rec["stages"] == 2 and rec["program_error"] is None
+    assert rec["keypoint_source"] == "oracle"  # the default keypoints are the simulator's
     assert [r["chunk"] for r in rec["trace"]] == [0, 1]
     json.dumps(rec)
 

@@ -42,6 +42,10 @@ def test_report_has_paired_tests_and_flags_mixed_commits(tmp_path):
     assert "2 different commits" in text and "uncommitted changes" in text
     one = provenance(recs[:4])
     assert one == ["Code: commit `aaaaaaaaaaaa`."]
+    labelled = [dict(r, keypoint_source="oracle") for r in recs[:4]]
+    labelled += [dict(_rec("no-prior", "t", 0, True), keypoint_source="grounding")]
+    assert provenance(labelled)[-1] == ("Keypoints: grounded from RGB-D for no-prior; oracle "
+                                        "(exact simulator state) for vls.")
 
 
 def test_records_name_the_commit_they_ran_on():

@@ -16,7 +16,9 @@ counts model requests (first + repairs; a cache or replay hit counts), with "off
 Keypoints come from the simulator state (`StateKeypoints`) or, with `keypoints="grounding"`,
 from the RGB-D views (`GroundedKeypoints`: re-grounded every chunk; the record then has
 "keypoints": "grounding" and "grounding_ms", per-chunk grounding time); reward programs from the
-offline compiler or the model (`vls.vlm`). An instruction that yields no program is recorded
+offline compiler or the model (`vls.vlm`). Every steered record says where its keypoints came
+from: "keypoint_source" "oracle" (simulator state; DynaGuide's scene-state embedding too) or
+"grounding". An instruction that yields no program is recorded
 (`program_error`) and the episode is run unsteered, so results are never silently lost.
 """
 
@@ -176,10 +178,13 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
                              f"bundled: {sorted(DYNAMICS)}")
         baseline = dynaguide_runner(ckpt, load_dynamics(DYNAMICS[spec.suite]), spec.task,
                                     action_space(spec.suite, ckpt), spec.seed)
+        record["keypoint_source"] = "oracle"  # its embedding is the simulator's scene state
     elif method.steered:
         # a model reads all grounded keypoints off the image; the compiler one per object
         kinds = ("centre",) if spec.vlm == "offline" else ("centre", "surface")
         source, kp_cams = keypoint_source(env, spec.suite, spec.keypoints, kinds)
+        # the protocol's label: exact simulator keypoints are an oracle, RGB-D grounding is not
+        record["keypoint_source"] = "oracle" if spec.keypoints == "state" else "grounding"
         if spec.keypoints != "state":
             record["keypoints"] = spec.keypoints
         try:

@@ -54,6 +54,15 @@ def provenance(records: list[dict]) -> list[str]:
                      "(or some are unrecorded); a table should come from one.**")
     if dirty:
         lines.append(f"**Warning: {dirty} episode(s) ran on a tree with uncommitted changes.**")
+    sources: dict[str, set[str]] = defaultdict(set)
+    for r in records:
+        if "keypoint_source" in r:
+            sources[r["keypoint_source"]].add(r["method"])
+    names = {"oracle": "oracle (exact simulator state)", "grounding": "grounded from RGB-D"}
+    if sources:
+        lines.append("Keypoints: " + "; ".join(
+            f"{names.get(s, s)} for {', '.join(sorted(ms))}" for s, ms in sorted(sources.items()))
+                     + ".")
     return lines
 
 
