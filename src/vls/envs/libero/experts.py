@@ -471,11 +471,20 @@ class Expert:
         turn = sign * ((0.9 - q) if on else -(q + 0.1))  # world radians the bar has to go
         d = float(np.sign(turn))
         start, stop = theta - d * 1.3, theta + turn + d * 0.75
+        yield from self._sweep(axis_pt, radius, z, start, stop,
+                               np.array([np.cos(theta), np.sin(theta)]), above=0.06, tol=0.006)
+
+    def _sweep(self, axis_pt: np.ndarray, radius: float, z: float, start: float, stop: float,
+               facing: np.ndarray, above: float, tol: float) -> Iterator[np.ndarray]:
+        """Fingers closed, hand down and turned to `facing` (xy): come down `above` metres over
+        the point at angle `start` on the circle of `radius` round `axis_pt` at height z, sweep
+        the arc to `stop` (world radians), and lift clear (knob turns, door closes)."""
+        s = self.scene
         self.grip, self.down = CLOSE, self.pointing_down
-        self.yaw = self._yaw_for(np.array([np.cos(theta), np.sin(theta)]))
+        self.yaw = self._yaw_for(facing)
         first = np.array([*(axis_pt[:2] + radius * np.array([np.cos(start), np.sin(start)])), z])
-        yield from self.move(first + [0, 0, 0.06], budget=100)
-        yield from self.move(first, speed=0.5, tol=0.006, budget=40)
+        yield from self.move(first + [0, 0, above], budget=100)
+        yield from self.move(first, speed=0.5, tol=tol, budget=40)
         yield from self._arc(axis_pt, radius, z, start, stop)
         yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
 
@@ -525,13 +534,8 @@ class Expert:
         radius = 0.8 * max(radii)
         z = hi[2] - 0.03
         start, stop = theta - d * 0.5, theta + turn + d * 0.15
-        self.grip, self.down = CLOSE, self.pointing_down
-        self.yaw = self._yaw_for(np.array([-np.sin(theta), np.cos(theta)]))
-        first = np.array([*(axis_pt[:2] + radius * np.array([np.cos(start), np.sin(start)])), z])
-        yield from self.move(first + [0, 0, 0.08], budget=100)
-        yield from self.move(first, speed=0.5, tol=0.01, budget=40)
-        yield from self._arc(axis_pt, radius, z, start, stop)
-        yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
+        yield from self._sweep(axis_pt, radius, z, start, stop,
+                               np.array([-np.sin(theta), np.cos(theta)]), above=0.08, tol=0.01)
 
     def open_drawer(self, region: str) -> Iterator[np.ndarray]:
         """Grasp the drawer's handle bar with the hand level (fingers closing vertically) and
