@@ -12,6 +12,20 @@ from vls.serve import BackgroundServer, Engine, PolicyServer, ServeConfig
 from vls.serve.session import warm_up
 
 POLICY, METHOD = "tabletop-play-diffusion", "vls-p2"  # 2 particles: the full method, fast
+
+
+def lift_red_views(cameras: tuple[str, ...] = ("front",)) -> tuple:
+    """`(obs, info, payload)`: a lift-red layout at seed 0 and its `grounding` payload (the
+    RGB-D views a robot sends) from `cameras`."""
+    from vls.serve.robot import grounding_payload
+
+    env = TabletopEnv("lift-red")
+    obs, info = env.reset(seed=0)
+    cams = env.cameras(cameras)
+    try:
+        return obs, info, grounding_payload(env, cams)
+    finally:
+        cams.close()
 _REFS: dict[tuple, dict] = {}
 
 

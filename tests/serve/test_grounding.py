@@ -6,10 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.serve.conftest import reference
-from vls.envs.tabletop.env import TabletopEnv
+from tests.serve.conftest import lift_red_views, reference
 from vls.serve import ProtocolError, Session, parse
-from vls.serve.robot import close, connect, grounding_payload, run_robot_episode
+from vls.serve.robot import close, connect, run_robot_episode
 
 
 def test_grounded_episode_through_the_server_equals_in_process(server):
@@ -27,13 +26,7 @@ def test_grounded_episode_through_the_server_equals_in_process(server):
 
 
 def test_bad_grounding_views_are_protocol_errors(engine):
-    env = TabletopEnv("lift-red")
-    obs, info = env.reset(seed=0)
-    cams = env.cameras(("front",))
-    try:
-        payload = grounding_payload(env, cams)
-    finally:
-        cams.close()
+    obs, info, payload = lift_red_views()
     base = {"state": obs, "prompt": info["instruction"]}
     out = Session(engine).infer(parse({**base, "grounding": payload}, 41))
     assert out["steering"]["steered"] and out["steering"]["program_error"] is None

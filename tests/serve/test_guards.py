@@ -16,6 +16,7 @@ from openpi_client import msgpack_numpy
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect as ws_connect
 
+from tests.serve.conftest import lift_red_views
 from vls.control import StateKeypoints
 from vls.envs.tabletop.env import TabletopEnv
 from vls.serve import BackgroundServer, PolicyServer, ProtocolError, Session, encode, parse
@@ -24,7 +25,7 @@ from vls.serve import server as server_module
 from vls.serve import session as session_module
 from vls.serve.config import ActionRefused, ServeConfig
 from vls.serve.keypoints import grounding_field
-from vls.serve.robot import close, connect, grounding_payload, keypoint_field
+from vls.serve.robot import close, connect, keypoint_field
 from vls.training.runner import PolicyRunner
 
 S = 41
@@ -122,13 +123,7 @@ def test_keypoints_outside_the_workspace_are_refused(engine, episode):
     wide = dataclasses.replace(engine, workspace=((-100.0,) * 3, (100.0,) * 3))  # --workspace
     Session(wide).infer(parse({"state": obs, "prompt": instruction, "keypoints": far}, S))
 
-    env = TabletopEnv("lift-red")
-    obs, info = env.reset(seed=0)
-    cams = env.cameras(("front",))
-    try:
-        payload = grounding_payload(env, cams)
-    finally:
-        cams.close()
+    obs, info, payload = lift_red_views()
     moved = dict(payload["views"][0])
     moved["cam_to_world"] = moved["cam_to_world"].copy()
     moved["cam_to_world"][0, 3] += 50.0  # a camera pose 50 m off: every keypoint moves with it
@@ -139,13 +134,7 @@ def test_keypoints_outside_the_workspace_are_refused(engine, episode):
 
 
 def test_grounding_work_is_bounded_before_it_starts(monkeypatch):
-    env = TabletopEnv("lift-red")
-    env.reset(seed=0)
-    cams = env.cameras(("front", "side"))
-    try:
-        payload = grounding_payload(env, cams)
-    finally:
-        cams.close()
+    _, _, payload = lift_red_views(("front", "side"))
     many = {"grounding": {**payload, "objects": payload["objects"] * 300}}  # 3600 entries
     _, _, objects = grounding_field(many)
     assert objects == payload["objects"]  # duplicates merged: one mask per object and view
