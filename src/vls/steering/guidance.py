@@ -45,10 +45,11 @@ class Evaluation:
 
 
 def call_reward(reward: Reward, chunk: Tensor, nonfinite: str, where: str,
-                timeout_s: float = 2.0) -> Tensor:
+                timeout_s: float) -> Tensor:
     """reward(chunk) checked: a float tensor of shape [B]; non-finite values raise or become 0.
-    The call runs under a deadline of `timeout_s` (`vls.steering.deadline`): a reward that stops
-    itself there (the reward-program sandbox does) or overruns it raises RewardError."""
+    The call runs under a deadline of `timeout_s` (`SteeringConfig.reward_timeout_s`, through
+    `vls.steering.deadline`): a reward that stops itself there (the reward-program sandbox does)
+    or overruns it raises RewardError."""
     batch = chunk.shape[0]
     t0 = time.monotonic()
     try:
