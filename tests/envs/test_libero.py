@@ -107,6 +107,34 @@ def test_reset_seed_is_deterministic(env):
     assert env.reset(seed=50)[1]["layout"]["init_state"] == 0  # 50 init states
 
 
+def test_fixtures_are_placed_from_the_seed_alone(env):
+    # LIBERO re-places its joint-less fixtures (cabinet, stove) at every reset with numpy's
+    # global generator; unseeded, a cabinet lands ~1-2 cm elsewhere and a contact comes or goes
+    np.random.seed(123)
+    outer = np.random.random()
+    np.random.seed(123)
+    first = env.reset(seed=3)[1]["layout"]["fixtures"]
+    assert set(first) == {"wooden_cabinet_1", "flat_stove_1"}
+    assert np.random.random() == outer  # numpy's global stream is left as it was
+    env.reset(seed=4)
+    np.random.random(17)
+    assert env.reset(seed=3)[1]["layout"]["fixtures"] == first
+    assert np.allclose(env.model.body(env.raw.fixtures_dict["flat_stove_1"].root_body).pos,
+                       first["flat_stove_1"], atol=1e-4)
+    assert env.reset(seed=4)[1]["layout"]["fixtures"] != first  # they vary by seed, as LIBERO's
+
+
+def test_fixtures_are_the_same_in_a_fresh_process(env):
+    code = ("from vls.envs.libero.env import LiberoEnv; import json; "
+            f"e = LiberoEnv('libero-spatial', {SPATIAL!r}); "
+            "print(json.dumps(e.reset(seed=3)[1]['layout']['fixtures']))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout.strip().splitlines()[-1]) == \
+        env.reset(seed=3)[1]["layout"]["fixtures"]
+
+
 def test_cameras_depth_segmentation_and_grounding(env):
     from vls.envs.libero import grounding as lg
     from vls.grounding.camera import backproject
@@ -161,7 +189,8 @@ def test_expert_episode_succeeds_and_records(env):
     assert ep.success and ep.dones[-1] == 1 and ep.dones[:-1].sum() == 0
     assert ep.actions.shape == (len(ep.actions), 7) and np.abs(ep.actions).max() <= 1.0
     assert ep.obs["state"].shape == (len(ep.actions), env.observation_space.shape[0])
-    assert ep.layout == {"init_state": 0, "folder": "libero_spatial"}
+    assert ep.layout["init_state"] == 0 and ep.layout["folder"] == "libero_spatial"
+    assert set(ep.layout["fixtures"]) == {"wooden_cabinet_1", "flat_stove_1"}
 
 
 def test_vls_ground_wiring_grounds_a_libero_view(env):

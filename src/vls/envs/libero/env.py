@@ -9,7 +9,12 @@ orientation (axis-angle, x 0.5 rad per unit), gripper (-1 open, +1 close), as LI
 
 `reset(seed=s)` loads init state s mod 50 of the task (a full MuJoCo state from LIBERO's files),
 then holds still with the gripper open for `SETTLE_STEPS` steps so that objects come to rest
-(openpi's LIBERO example waits 10). The same seed gives the same state, bit for bit.
+(openpi's LIBERO example waits 10). The same seed gives the same state, bit for bit, in any
+process and after any history: LIBERO re-places its fixed fixtures (cabinets, stoves, racks:
+bodies without joints, which the init states do not carry) by numpy's global generator at every
+build and reset, up to ~2 cm apart, enough to make or miss a contact. Here they are drawn from
+(`FIXTURE_SEED`, seed) with numpy's global state restored afterwards (openpi's evaluation gets a
+fixed sequence by seeding numpy once); `info["layout"]["fixtures"]` says where they stand.
 
 Observation: the state vector, fields in `state_fields()` order (`state_slices()` names them):
   eef_pos (3)          tool-centre (robosuite's grip site) position, world metres
@@ -40,6 +45,7 @@ from vls.envs.rendering import Cameras
 
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 SETTLE_STEPS = 10
+FIXTURE_SEED = 0  # with the episode seed, numpy's global seed while LIBERO places fixtures
 HOLD = np.array([0, 0, 0, 0, 0, 0, -1.0])
 PROPRIO = (("eef_pos", 3), ("eef_quat", 4), ("gripper_qpos", 2), ("joint_pos", 7))
 
@@ -77,9 +83,14 @@ class LiberoEnv(gym.Env):
         self.init_states = load_initial_states(self.res.init_states)
         self.max_steps = max_steps or self.task.max_steps
         os.environ.setdefault("MUJOCO_GL", "osmesa")
-        self.env = _control_env()(bddl_file_name=str(self.res.bddl), use_camera_obs=False,
-                                  has_offscreen_renderer=False, hard_reset=False,
-                                  horizon=100_000, ignore_done=True)
+        make, outer = _control_env(), np.random.get_state()
+        np.random.seed(FIXTURE_SEED)
+        try:
+            self.env = make(bddl_file_name=str(self.res.bddl), use_camera_obs=False,
+                            has_offscreen_renderer=False, hard_reset=False,
+                            horizon=100_000, ignore_done=True)
+        finally:
+            np.random.set_state(outer)
         self.instruction = self.env.language_instruction
         raw = self.env.env
         self.object_names = list(raw.objects_dict)
@@ -114,7 +125,12 @@ class LiberoEnv(gym.Env):
         super().reset(seed=seed)
         s = 0 if seed is None else int(seed)
         self.init_index = s % len(self.init_states)
-        self.env.reset()
+        outer = np.random.get_state()
+        np.random.seed([FIXTURE_SEED, s % 2**32])
+        try:
+            self.env.reset()
+        finally:
+            np.random.set_state(outer)
         # State that LIBERO's init states do not carry, made the same as in a fresh env: the
         # solver's warm start, and the Panda gripper's smoothed command (robosuite never resets it)
         self.data.qacc_warmstart[:] = 0.0
@@ -127,7 +143,8 @@ class LiberoEnv(gym.Env):
         return self.state(), {"task": self.task.name, "instruction": self.instruction,
                               "seed": s, "ood": self.ood,
                               "layout": {"init_state": self.init_index,
-                                         "folder": self.res.folder}}
+                                         "folder": self.res.folder,
+                                         "fixtures": self.fixture_poses()}}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         a = np.asarray(action, dtype=np.float64)
@@ -137,6 +154,12 @@ class LiberoEnv(gym.Env):
         self.steps += 1
         ok = self.is_success()
         return self.state(), float(ok), ok, self.steps >= self.max_steps, {"success": ok}
+
+    def fixture_poses(self) -> dict[str, list[float]]:
+        """Each fixture's placed body position, world metres (rounded to 0.1 mm)."""
+        raw, m = self.raw, self.model
+        return {name: [round(float(v), 4) for v in m.body(f.root_body).pos]
+                for name, f in raw.fixtures_dict.items()}
 
     def is_success(self) -> bool:
         return bool(self.env.check_success())
