@@ -51,6 +51,27 @@ def test_noise_varies_the_demonstrations(tmp_path):
     assert not np.array_equal(ea.actions[:5], eb.actions[:5])
 
 
+def test_collect_again_keeps_finished_files_and_redoes_changed_ones(tmp_path):
+    made = []
+
+    def make(name):
+        made.append(name)
+        return MetaWorldEnv(name)
+
+    collect(make, ["reach"], 1, 5, tmp_path, "metaworld", "none", noise=0.1, progress=False)
+    before = (tmp_path / "reach.hdf5").stat().st_mtime_ns
+    again = collect(make, ["reach", "button-press"], 1, 5, tmp_path, "metaworld", "none",
+                    noise=0.1, progress=False)
+    assert made == ["reach", "button-press"]  # reach was not recorded twice
+    assert again["tasks"]["reach"] == {"episodes": 1, "success": 1, "resumed": True}
+    assert "resumed" not in again["tasks"]["button-press"]
+    assert (tmp_path / "reach.hdf5").stat().st_mtime_ns == before
+    collect(make, ["reach"], 1, 5, tmp_path, "metaworld", "none", noise=0.2, progress=False)
+    assert made[-1] == "reach" and load_demos(tmp_path / "reach.hdf5")[0]["noise"] == 0.2
+    collect(make, ["reach"], 2, 5, tmp_path, "metaworld", "none", noise=0.2, progress=False)
+    assert len(load_demos(tmp_path / "reach.hdf5")[1]) == 2
+
+
 def test_corrupt_partial_and_foreign_files(tmp_path):
     with pytest.raises(DemoFileError, match="no such file"):
         load_demos(tmp_path / "none.hdf5")

@@ -17,7 +17,8 @@ Layout of `<out>/<task>.hdf5`:
   data/demo_<i>/obs/ee_pos   [N, 3] float64    tool-centre position, metres
   data/demo_<i>/obs/<cam>_rgb [N, H, W, 3] uint8, <cam>_depth [N, H, W] float32 (with --render)
 A file is written as `<task>.hdf5.partial` and renamed when complete, so an interrupted run never
-leaves a file that looks finished.
+leaves a file that looks finished; `collect` run again with the same settings keeps the finished
+files and records only the tasks that are missing (a changed setting records them anew).
 """
 
 from __future__ import annotations
@@ -162,6 +163,24 @@ def _attr(v: Any) -> Any:
     return v.item() if isinstance(v, np.generic) else v
 
 
+def _finished(path: Path, attrs: dict[str, Any], episodes: int, seed: int) -> int | None:
+    """Successful episodes in a complete file recorded with these settings, else None."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            g = f["data"]
+            if any(_attr(g.attrs.get(k)) != v for k, v in attrs.items()):
+                return None
+            demos = [(int(g[f"demo_{i}"].attrs["seed"]), bool(g[f"demo_{i}"].attrs["success"]))
+                     for i in range(len(g))]
+    except (OSError, KeyError):
+        return None
+    if len(demos) != episodes or demos[0][0] != seed:
+        return None
+    return sum(ok for _, ok in demos)
+
+
 def collect(make_env: Callable[[str], Any], tasks: list[str], episodes: int, seed: int,
             out: str | Path, suite: str, ood: str, noise: float = 0.0, render: bool = False,
             progress: bool = True, hold: int = 0, workers: int = 1) -> dict[str, Any]:
@@ -169,11 +188,21 @@ def collect(make_env: Callable[[str], Any], tasks: list[str], episodes: int, see
 
     `workers` > 1 runs the episodes in that many processes (`make_env` must then be picklable,
     e.g. a class or a functools.partial); each file is written once all of its task's episodes
-    are in, and the episodes are the same as with one process.
+    are in, and the episodes are the same as with one process. A task whose file is already
+    there, complete and made with the same settings, is kept (`"resumed": true` in its row).
     Returns the summary `{"suite", "tasks": {NAME: {"episodes", "success"}}, "out"}`."""
     from tqdm import tqdm
 
     summary: dict[str, Any] = {"suite": suite, "tasks": {}, "out": str(out)}
+    settings = {"suite": suite, "ood": ood, "noise": noise, "hold": hold, "render": int(render)}
+    todo = []
+    for name in tasks:
+        done = _finished(Path(out) / f"{name}.hdf5", {**settings, "task": name}, episodes, seed)
+        if done is None:
+            todo.append(name)
+        else:
+            summary["tasks"][name] = {"episodes": episodes, "success": done, "resumed": True}
+    tasks = todo
     bar = tqdm(total=len(tasks) * episodes, desc="collect", unit="episode", disable=not progress)
     jobs = [(name, seed + i) for name in tasks for i in range(episodes)]
     args = (make_env, noise, render, hold)
@@ -194,8 +223,8 @@ def collect(make_env: Callable[[str], Any], tasks: list[str], episodes: int, see
             bar.set_postfix(task=name, success=sum(e.success for e in eps))
             if len(eps) == episodes:
                 write_demos(Path(out) / f"{name}.hdf5", eps,
-                            {"suite": suite, "task": name, "ood": ood, "noise": noise,
-                             "hold": hold, "env_args": {"suite": suite, "task": name, "ood": ood}})
+                            {**settings, "task": name,
+                             "env_args": {"suite": suite, "task": name, "ood": ood}})
                 summary["tasks"][name] = {"episodes": episodes,
                                           "success": sum(e.success for e in eps)}
                 eps = []
