@@ -219,6 +219,7 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     else:
         runner = PolicyRunner(ckpt, spec.seed)
         runner.reset(spec.seed)
+    runner.set_instruction(instruction)  # what a language-conditioned policy reads
     cams = env.cameras((camera,)) if frames is not None and camera else None
     check = completion_checker(env)
     chunk_ms, success, steps, completed = [], False, 0, set()

@@ -135,6 +135,7 @@ class Session:
         else:
             runner = PolicyRunner(e.ckpt, seed)
             runner.reset(seed)
+        runner.set_instruction(req.prompt)  # what a language-conditioned policy reads
         self.runner, self.source, self.program_error = runner, source, error
         self.instruction, self.episode, self.refused = req.prompt, self.episode + 1, None
         return self._chunk(req.states[-1])

@@ -28,7 +28,7 @@ class CheckpointError(ValueError):
 
 
 def build_network(cfg: TrainConfig) -> TemporalConvDenoiser:
-    return TemporalConvDenoiser(cfg.action_dim, cond_dim=cfg.n_obs * cfg.obs_dim,
+    return TemporalConvDenoiser(cfg.action_dim, cond_dim=cfg.cond_dim,
                                 channels=cfg.channels, emb_dim=cfg.emb_dim, kernel=cfg.kernel,
                                 obs_hidden=cfg.obs_hidden,
                                 time_scale=1000.0 if cfg.policy == "flow" else 1.0)

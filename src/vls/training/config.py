@@ -31,6 +31,11 @@ class TrainConfig:
     emb_dim: int = 64
     kernel: int = 5
     obs_hidden: tuple[int, ...] = ()  # MLP widths on the observation before FiLM; () = none
+    # language conditioning: a sentence encoder's name or folder (vls.policies.language), whose
+    # embedding of the episode's instruction, `language_dim` wide, follows the state history in
+    # the condition; "" = none (the policy never reads the instruction)
+    language: str = ""
+    language_dim: int = 0  # filled from the encoder
     num_train_timesteps: int = 100  # diffusion
     sampler: str = "ddim"  # diffusion sampling: "ddim" | "ddpm"
     num_steps: int = 10  # denoising steps when sampling
@@ -78,6 +83,15 @@ class TrainConfig:
              "channels must be multiples of 8 (GroupNorm)")
         need(all(isinstance(h, int) and h >= 1 for h in self.obs_hidden),
              "obs_hidden must be positive integers")
+        need(isinstance(self.language, str), "language must be an encoder name or folder")
+        need(isinstance(self.language_dim, int) and self.language_dim >= 0
+             and (self.language_dim == 0 or self.language),
+             "language_dim must be >= 0, and 0 without an encoder")
+
+    @property
+    def cond_dim(self) -> int:
+        """Width of the condition: the flattened state history, then the instruction."""
+        return self.n_obs * self.obs_dim + self.language_dim
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:

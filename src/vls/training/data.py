@@ -18,6 +18,8 @@ import torch
 
 from vls.envs.demos import load_demos
 
+LANG_STD_FLOOR = 0.1  # instruction embeddings (RMS 1 per dimension): see Normalizer.fit_language
+
 
 @dataclass(frozen=True)
 class Normalizer:
@@ -25,6 +27,9 @@ class Normalizer:
     obs_std: tuple[float, ...]
     act_low: tuple[float, ...]
     act_high: tuple[float, ...]
+    # instruction embeddings, standardised over the training instructions (empty: no language)
+    lang_mean: tuple[float, ...] = ()
+    lang_std: tuple[float, ...] = ()
 
     @classmethod
     def fit(cls, obs: np.ndarray, actions: np.ndarray, std_floor: float) -> Normalizer:
@@ -33,6 +38,22 @@ class Normalizer:
         return cls(tuple(obs.mean(axis=0).tolist()),
                    tuple(np.maximum(obs.std(axis=0), std_floor).tolist()),
                    tuple(lo.tolist()), tuple(hi.tolist()))
+
+    def fit_language(self, embeddings: np.ndarray) -> Normalizer:
+        """The same normaliser, also standardising instruction embeddings `[N, E]` (one row per
+        training instruction): a sentence encoder puts similar instructions (LIBERO-spatial's
+        differ in two words) at cosine 0.9 and more, and standardising over the instructions
+        trained on brings out the directions that tell them apart. The floor keeps a dimension
+        that never varied in training from turning a new instruction into huge inputs."""
+        from dataclasses import replace
+
+        return replace(self, lang_mean=tuple(embeddings.mean(axis=0).tolist()),
+                       lang_std=tuple(np.maximum(embeddings.std(axis=0),
+                                                 LANG_STD_FLOOR).tolist()))
+
+    def lang(self, e: torch.Tensor) -> torch.Tensor:
+        mean = torch.tensor(self.lang_mean, dtype=e.dtype)
+        return (e - mean) / torch.tensor(self.lang_std, dtype=e.dtype)
 
     def obs(self, x: torch.Tensor) -> torch.Tensor:
         mean = torch.tensor(self.obs_mean, dtype=x.dtype)
@@ -51,22 +72,40 @@ class Normalizer:
 
     @classmethod
     def from_dict(cls, d: dict) -> Normalizer:
-        return cls(**{k: tuple(d[k]) for k in cls.__dataclass_fields__})
+        return cls(**{k: tuple(d[k]) for k in cls.__dataclass_fields__ if k in d})
 
 
-def read_episodes(data: str | Path) -> list[tuple[np.ndarray, np.ndarray, str]]:
-    """`(states [N, S], actions [N, A], task)` per episode, from a folder of .hdf5 files or one."""
-    path = Path(data)
-    files = sorted(path.glob("*.hdf5")) if path.is_dir() else [path]
-    if not files:
-        raise FileNotFoundError(f"no .hdf5 demonstration files in {path}")
+class Demo(tuple):
+    """One successful demonstration: `(states [N, S], actions [N, A], task)`, and its
+    `.instruction` (what a language-conditioned policy reads)."""
+
+    instruction: str = ""
+
+    def __new__(cls, states: np.ndarray, actions: np.ndarray, task: str,
+                instruction: str = "") -> Demo:
+        self = super().__new__(cls, (states, actions, task))
+        self.instruction = instruction
+        return self
+
+
+def read_episodes(data: str | Path) -> list[Demo]:
+    """The successful demonstrations in a folder of .hdf5 files, one file, or several of
+    either separated by commas (e.g. two runs of `vls collect` over other seeds)."""
+    files = []
+    for part in str(data).split(","):
+        path = Path(part)
+        found = sorted(path.glob("*.hdf5")) if path.is_dir() else [path]
+        if not found:
+            raise FileNotFoundError(f"no .hdf5 demonstration files in {path}")
+        files += found
     out = []
     for f in files:
         attrs, episodes = load_demos(f)
-        out += [(e.obs["state"].astype(np.float32), e.actions.astype(np.float32),
-                 str(attrs.get("task", f.stem))) for e in episodes if e.success]
+        out += [Demo(e.obs["state"].astype(np.float32), e.actions.astype(np.float32),
+                     str(attrs.get("task", f.stem)), e.instruction)
+                for e in episodes if e.success]
     if not out:
-        raise ValueError(f"no successful demonstrations in {path}")
+        raise ValueError(f"no successful demonstrations in {data}")
     dims = {(s.shape[1], a.shape[1]) for s, a, _ in out}
     if len(dims) != 1:
         raise ValueError(f"demonstrations disagree on state / action sizes: {sorted(dims)}")

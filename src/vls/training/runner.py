@@ -21,7 +21,21 @@ class PolicyRunner:
         self.ckpt, self.cfg, self.norm = ckpt, ckpt.config, ckpt.normalizer
         self.policy = ckpt.policy()
         self.generator = torch.Generator().manual_seed(seed)
+        self.instruction: str | None = None
+        self._language: torch.Tensor | None = None  # [1, E] the instruction's embedding
         self.reset()
+
+    def set_instruction(self, text: str) -> None:
+        """The instruction a language-conditioned policy reads (ignored by the others)."""
+        self.instruction = text
+        if self.cfg.language:
+            from vls.policies.language import get_encoder
+
+            emb = get_encoder(self.cfg.language).embed([text])
+            if emb.shape[1] != self.cfg.language_dim:
+                raise ValueError(f"the encoder {self.cfg.language} gives {emb.shape[1]}-d "
+                                 f"embeddings; this policy was trained on {self.cfg.language_dim}")
+            self._language = self.norm.lang(torch.from_numpy(emb))
 
     def reset(self, seed: int | None = None) -> None:
         if seed is not None:
@@ -33,7 +47,13 @@ class PolicyRunner:
         hist = list(self.history)
         hist = [hist[0]] * (self.cfg.n_obs - len(hist)) + hist
         obs = torch.tensor(np.stack(hist), dtype=torch.float32)
-        return self.norm.obs(obs).flatten()[None]  # [1, n_obs * S]
+        cond = self.norm.obs(obs).flatten()[None]  # [1, n_obs * S]
+        if self.cfg.language:
+            if self._language is None:
+                raise ValueError("this policy is language-conditioned: give it the task's "
+                                 "instruction (set_instruction) before the first action")
+            cond = torch.cat([cond, self._language], dim=1)  # [1, n_obs * S + E]
+        return cond
 
     def sample_chunk(self, condition: torch.Tensor) -> torch.Tensor:
         """One normalised chunk `[T, A]` from the frozen policy (unsteered)."""
@@ -94,8 +114,9 @@ def rollout(make_env: Any, tasks: list[str], ckpt: Checkpoint, episodes: int, se
         env = make_env(name)
         row = {"episodes": episodes, "success": 0, "completed": {}, "any": 0}
         for i in range(episodes):
-            obs, _ = env.reset(seed=seed + i)
+            obs, info = env.reset(seed=seed + i)
             runner.reset(seed + i)
+            runner.set_instruction(info.get("instruction") or env.task.instructions[0])
             check = completion_checker(env)
             success = False
             for _ in range(env.max_steps):

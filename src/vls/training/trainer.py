@@ -51,15 +51,30 @@ def prepare(cfg: TrainConfig, data: str | Path) -> tuple[TrainConfig, Normalizer
     val_eps = [episodes[i] for i in order[:n_val]]
     train_eps = [episodes[i] for i in order[n_val:]]
     obs_dim, act_dim = train_eps[0][0].shape[1], train_eps[0][1].shape[1]
-    cfg = cfg.replace(obs_dim=int(obs_dim), action_dim=int(act_dim))
+    encoder = None
+    if cfg.language:
+        from vls.policies.language import get_encoder
+
+        encoder = get_encoder(cfg.language)
+        if not all(e.instruction for e in episodes):
+            raise ValueError("a language-conditioned policy needs each demonstration's "
+                             "instruction; these files have demonstrations without one")
+    cfg = cfg.replace(obs_dim=int(obs_dim), action_dim=int(act_dim),
+                      language_dim=encoder.dim if encoder else 0)
     norm = Normalizer.fit(np.concatenate([e[0] for e in train_eps]),
                           np.concatenate([e[1] for e in train_eps]), cfg.obs_std_floor)
+    if encoder is not None:
+        norm = norm.fit_language(encoder.embed(sorted({e.instruction for e in train_eps})))
     split = {}
     for name, eps in (("train", train_eps), ("val", val_eps)):
         if not eps:
             continue
         o, a = windows(eps, cfg.n_obs, cfg.horizon)
         o = norm.obs(torch.from_numpy(o)).flatten(1)  # [W, n_obs * S]
+        if encoder is not None:  # each window's instruction embedding: [W, E] after the state
+            per_ep = encoder.embed([e.instruction for e in eps])
+            lang = np.repeat(per_ep, [len(e[1]) for e in eps], axis=0)
+            o = torch.cat([o, norm.lang(torch.from_numpy(lang))], dim=1)
         split[name] = (o, norm.act(torch.from_numpy(a)))  # [W, T, A]
     tasks = sorted({e[2] for e in episodes})
     return cfg, norm, split, tasks
