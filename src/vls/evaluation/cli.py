@@ -8,7 +8,10 @@ import sys
 import time
 from pathlib import Path
 
-DEFAULT_POLICY = {"metaworld": "metaworld-{task}-diffusion", "tabletop": "tabletop-play-diffusion"}
+DEFAULT_POLICY = {"metaworld": "metaworld-{task}-diffusion", "tabletop": "tabletop-play-diffusion",
+                  # one multi-task, instruction-conditioned policy per LIBERO suite (issue 19)
+                  **{s: f"{s}-diffusion" for s in ("libero-spatial", "libero-object",
+                                                   "libero-goal", "libero-10")}}
 # Seeds: 1000-1999 are the dev range (tuning, traces; `vls eval`'s default start), 2000 and up
 # the test range (tables, the demo). Demonstrations use 0, 1, ...
 DEV_SEED, TEST_SEED = 1000, 2000
@@ -170,12 +173,15 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None:
+    from vls.envs.suites import SUITES
+
     ev = sub.add_parser("eval", help="evaluate methods on a suite (JSONL per episode, resumable)")
-    ev.add_argument("--suite", choices=("tabletop", "metaworld"), required=True)
+    ev.add_argument("--suite", choices=SUITES, required=True)
     ev.add_argument("--tasks", default="all", help="comma-separated names, or all")
     ev.add_argument("--ood", default="none",
                     help="none | position | distractor | appearance | instruction (tabletop); "
-                         "none | position (metaworld)")
+                         "none | position (metaworld); none | position | object | language | "
+                         "task (libero-*)")
     ev.add_argument("--methods", default="base,vls",
                     help="comma-separated: base, no-prior, itps, vls, vls-no-grad, vls-no-fk, "
                          "vls-no-rbf, vls-no-adaptive, vls-no-schmitt, vls-sample, vls-pN")
@@ -185,7 +191,8 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
     ev.add_argument("--seed", type=non_negative, default=1000, help="first episode's seed")
     ev.add_argument("--policy", default=None,
                     help="checkpoint folder or bundled name; {task} is replaced by the task "
-                         "(default: tabletop-play-diffusion / metaworld-{task}-diffusion)")
+                         "(default: tabletop-play-diffusion / metaworld-{task}-diffusion / "
+                         "<libero suite>-diffusion)")
     ev.add_argument("--instruction", default=None,
                     help="a free-form instruction, judged by each named task's success check")
     ev.add_argument("--max-steps", type=positive, default=None,
