@@ -209,3 +209,48 @@ def test_vls_ground_wiring_grounds_a_libero_view(env):
     assert report["median_center_error_m"] < 0.02
     with pytest.raises(GroundingError, match="tabletop and the LIBERO suites"):
         scene_module("metaworld")
+
+
+def test_scene_points_and_grounded_keypoints_for_the_controller(env):
+    from vls.envs.libero import grounding as lg
+    from vls.evaluation.grounding import keypoint_source
+
+    env.reset(seed=2)
+    oracle = dict(env.scene_points())
+    assert set(oracle) == set(lg.present(env)) | {"table"}
+    centre, _ = lg.ground_truth(env, "plate 1")
+    assert np.allclose(oracle["plate 1"], centre)
+    table_top = oracle["table"]
+    assert abs(table_top[2] - oracle["plate 1"][2]) < 0.03  # the plate lies on the table top
+    source, cams = keypoint_source(env, "libero-spatial", "grounding")
+    try:
+        table = source.table()
+        labels = [k.label for k in table]
+        # grounded objects first, then the calibrated anchor, which is never re-grounded
+        assert labels[-1] == "table" and {"akita black bowl 1", "plate 1"} <= set(labels)
+        assert np.allclose(table[-1].xyz, table_top)
+        now = source.positions()
+        assert now.shape == (len(table), 3)
+        assert np.allclose(now[-1].numpy(), table_top, atol=1e-6)
+        bowl = labels.index("akita black bowl 1")
+        assert np.linalg.norm(now[bowl].numpy() - oracle["akita black bowl 1"]) < 0.02
+    finally:
+        cams.close()
+
+
+def test_the_compiler_reads_a_libero_instruction_from_grounded_keypoints(env):
+    from vls.evaluation.grounding import keypoint_source
+    from vls.rewards.compiler import compile_instruction
+
+    _, info = env.reset(seed=1020)  # a dev layout
+    source, cams = keypoint_source(env, "libero-spatial", "grounding")
+    try:
+        table = source.table()
+    finally:
+        cams.close()
+    program = compile_instruction(info["instruction"], table)  # "... between the plate and ..."
+    labels = {k.id: k.label for k in table}
+    grasp, place = program.stages[0].source, program.stages[-1].source
+    assert [s.name for s in program.stages] == ["grasp", "carry", "place"]
+    assert f"kp[{[i for i, lab in labels.items() if lab == 'akita black bowl 1'][0]}]" in grasp
+    assert f"kp[{[i for i, lab in labels.items() if lab == 'plate 1'][0]}]" in place

@@ -183,3 +183,49 @@ def test_part_pushes_follow_the_moving_handle():
     assert score_with(lever, 1, press, grip) > 0.9
     sideways = path_to((tip[0] + 0.08, tip[1], tip[2] + 0.045), start=above(tip, 0.045))
     assert score_with(lever, 1, sideways, grip) < 0.2
+
+
+# A LIBERO-spatial scene as grounding labels it (metres, LIBERO's world frame): which of two
+# identical bowls is meant is said by its relation to the other objects
+LIBERO = [
+    Keypoint(0, "table", (0.0, 0.0, 0.45)),
+    Keypoint(1, "akita black bowl 1", (-0.29, 0.24, 0.94)),  # beyond the ramekin
+    Keypoint(2, "akita black bowl 2", (0.03, -0.28, 1.15)),  # on top of the cabinet
+    Keypoint(3, "cookies 1", (0.07, 0.04, 0.91)),
+    Keypoint(4, "glazed rim porcelain ramekin 1", (-0.20, 0.20, 0.92)),
+    Keypoint(5, "plate 1", (0.09, 0.20, 0.91)),
+    Keypoint(6, "wooden cabinet 1", (0.03, -0.21, 1.02)),
+    Keypoint(7, "flat stove 1", (-0.32, -0.15, 0.92)),
+]
+BETWEEN = [*LIBERO[:1], Keypoint(1, "akita black bowl 1", (-0.06, 0.21, 0.92)), *LIBERO[2:]]
+OVER_BOX = [*LIBERO[:2], Keypoint(2, "akita black bowl 2", (0.07, 0.05, 0.95)), *LIBERO[3:]]
+
+
+@pytest.mark.parametrize("instruction, scene, bowl", [
+    ("pick the akita black bowl between the plate and the ramekin and place it on the plate",
+     BETWEEN, 1),
+    ("pick the akita black bowl not between the plate and the ramekin and place it on the plate",
+     BETWEEN, 2),
+    # neither lies on the plate-ramekin line: the nearer to the segment is "between"
+    ("pick the akita black bowl not between the plate and the ramekin and place it on the plate",
+     LIBERO, 2),
+    ("pick the akita black bowl on the top of the wooden cabinet and place it on the plate",
+     LIBERO, 2),
+    ("pick the akita black bowl on the cookies box and place it on the plate", OVER_BOX, 2),
+    ("lift black bowl from cookie box and put it on plate", OVER_BOX, 2),  # singular, "from"
+    ("pick the akita black bowl next to the ramekin and place it on the plate", LIBERO, 1),
+    ("grab the black bowl beside the cookie box and set it on plate", OVER_BOX, 2),
+    ("pick the akita black bowl from table center and place it on the plate", OVER_BOX, 2),
+])
+def test_libero_relations_pick_the_meant_bowl(instruction, scene, bowl):
+    program = compile_instruction(instruction, scene)
+    assert [s.name for s in program.stages] == ["grasp", "carry", "place"]
+    assert f"kp[{bowl}]" in program.stages[0].source and "kp[5]" in program.stages[-1].source
+
+
+def test_relations_without_a_candidate_are_clear_errors():
+    with pytest.raises(CompileError, match="nothing but"):
+        compile_instruction("pick the plate between the plate and the ramekin and place it on "
+                            "the stove", LIBERO)
+    with pytest.raises(CompileError, match="ambiguous"):
+        compile_instruction("pick the akita black bowl and place it on the plate", LIBERO)

@@ -58,8 +58,12 @@ class GroundedKeypoints:
     """
 
     def __init__(self, grounder: Any, views: Any, labels: list[str] | None = None,
-                 kinds: tuple[str, ...] = ("centre",)) -> None:
+                 kinds: tuple[str, ...] = ("centre",),
+                 anchors: list[tuple[str, Any]] | None = None) -> None:
+        """`anchors`: fixed, calibrated points of the workspace `(label, xyz metres)` listed
+        after the grounded ones (e.g. the table's centre), never re-grounded."""
         self.grounder, self.views, self.labels, self.kinds = grounder, views, labels, kinds
+        self.anchors = [(label, tuple(float(v) for v in xyz)) for label, xyz in anchors or []]
         self.keypoints: list = []
         self.grounding = None
         self.ms: list[float] = []  # wall time of each call (views + grounding), ms
@@ -71,7 +75,9 @@ class GroundedKeypoints:
         self.grounding = self.grounder.ground(self.views(), self.labels)
         self.keypoints = [k for k in self.grounding.keypoints if k.kind in self.kinds]
         self.ms.append(1000 * (time.perf_counter() - t0))
-        return to_table(self.keypoints, self.kinds)
+        table = to_table(self.keypoints, self.kinds)
+        return table + [Keypoint(len(table) + i, label, xyz)
+                        for i, (label, xyz) in enumerate(self.anchors)]
 
     def positions(self) -> Tensor:
         if not self.keypoints:
@@ -79,4 +85,5 @@ class GroundedKeypoints:
         t0 = time.perf_counter()
         self.keypoints = self.grounder.track(self.keypoints, self.views())
         self.ms.append(1000 * (time.perf_counter() - t0))
-        return torch.tensor([k.xyz for k in self.keypoints], dtype=torch.float32)
+        return torch.tensor([k.xyz for k in self.keypoints] + [xyz for _, xyz in self.anchors],
+                            dtype=torch.float32)

@@ -43,8 +43,8 @@ def _specs(args: argparse.Namespace, methods: list[str]):
         raise ValueError(f"--ood {args.ood!r} is not available for {args.suite}; known: "
                          f"{list(suite.ood_kinds)}")
     keypoints = getattr(args, "keypoints", "state")
-    if keypoints == "grounding" and args.suite != "tabletop":
-        raise ValueError("--keypoints grounding is available on the tabletop suite")
+    if keypoints == "grounding" and args.suite == "metaworld":
+        raise ValueError("--keypoints grounding is available on the tabletop and LIBERO suites")
     policy = args.policy or DEFAULT_POLICY[args.suite]
     specs = []
     for t in tasks:
@@ -203,7 +203,7 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
     ev.add_argument("--vlm", default="offline", help=VLM_HELP)
     ev.add_argument("--keypoints", choices=("state", "grounding"), default="state",
                     help="the controller's keypoints: the simulator's scene points, or grounded "
-                         "from the RGB-D cameras every chunk (tabletop)")
+                         "from the RGB-D cameras every chunk (tabletop, LIBERO)")
     ev.add_argument("--video", action="store_true",
                     help="also write one video per method and task, stage and reward drawn on it")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -250,15 +250,18 @@ def keypoint_source(env: Any, suite: str, kind: str = "state",
         return StateKeypoints(env), None
     if kind != "grounding":
         raise ValueError(f"--keypoints {kind!r}: use one of {KEYPOINT_SOURCES}")
-    if suite != "tabletop":
-        raise ValueError("--keypoints grounding is available on the tabletop suite (its object "
-                         "labels and grounding cameras); use --keypoints state")
-    from vls.envs.tabletop import grounding as tg
-    from vls.envs.tabletop.env import GROUNDING_CAMERAS
-
-    cams = env.cameras(GROUNDING_CAMERAS)
-    return GroundedKeypoints(make_grounder(env), lambda: tg.frames(env, cams),
-                             tg.present(env), kinds), cams
+    if suite == "tabletop":
+        from vls.envs.tabletop.env import GROUNDING_CAMERAS as cameras
+    elif suite.startswith("libero-"):
+        from vls.envs.libero.env import CAMERAS as cameras  # agentview and the wrist
+    else:
+        raise ValueError("--keypoints grounding is available on the tabletop and LIBERO suites "
+                         "(their object labels and calibrated cameras); use --keypoints state")
+    sm = scene_module(suite)
+    cams = env.cameras(cameras)
+    anchors = sm.anchors(env) if hasattr(sm, "anchors") else None
+    return GroundedKeypoints(make_grounder(env, suite=suite), lambda: sm.frames(env, cams),
+                             sm.present(env), kinds, anchors), cams
 
 
 def drawn_image(env: Any, cams: Any, camera: str, source: Any) -> np.ndarray:

@@ -52,9 +52,27 @@ class _Stage:
     gripper: str | None = None
 
 
+def _singular(w: str) -> str:
+    """"cookies" -> "cookie", "plates" -> "plate" (not "glass", "its")."""
+    return w[:-1] if len(w) > 3 and w.endswith("s") and not w.endswith("ss") else w
+
+
 def _words(text: str) -> list[str]:
-    return [SYNONYMS.get(w, w) for w in re.findall(r"[a-z]+", text.lower())
+    return [SYNONYMS.get(w, w) for w in (_singular(w) for w in re.findall(r"[a-z]+", text.lower()))
             if w not in STOP]
+
+
+def _flat(a: Sequence[float], b: Sequence[float]) -> float:
+    """Horizontal distance, metres."""
+    return ((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) ** 0.5
+
+
+def _off_segment(p: Sequence[float], a: Sequence[float], b: Sequence[float]) -> float:
+    """Horizontal distance from p to the segment a-b, metres (0: between them)."""
+    ux, uy = b[0] - a[0], b[1] - a[1]
+    n2 = ux * ux + uy * uy
+    t = 0.0 if n2 < 1e-12 else min(1.0, max(0.0, ((p[0] - a[0]) * ux + (p[1] - a[1]) * uy) / n2))
+    return _flat(p, (a[0] + t * ux, a[1] + t * uy))
 
 
 def _vec(v: Sequence[float]) -> str:
@@ -108,8 +126,30 @@ class _Scene:
             axis, sign = {"leftmost": (0, -1), "rightmost": (0, 1), "frontmost": (1, -1),
                           "farthest": (1, 1), "nearest": (1, -1), "closest": (1, -1)}[m.group(1)]
             return max(cands, key=lambda k: sign * k.xyz[axis])
+        m = re.match(r"(.+?)\s+(not between|between)\s+(.+?)\s+and\s+(.+)", phrase)
+        if m:  # the one nearest (farthest from) the segment joining them, seen from above
+            cands = self._need(m.group(1))
+            a, b = self.resolve(m.group(3)), self.resolve(m.group(4))
+            cands = [k for k in cands if k.id not in (a.id, b.id)]
+            if not cands:
+                raise CompileError(f"nothing but {a.label!r} and {b.label!r} matches "
+                                   f"{m.group(1)!r}; keypoints: {self.labels()}")
+            far = m.group(2) == "not between"
+            return (max if far else min)(cands, key=lambda k: _off_segment(k.xyz, a.xyz, b.xyz))
+        m = re.match(r"(.+?)\s+(on the top of|on top of|on|in the \w+ (?:layer|drawer|shelf) of"
+                     r"|inside|in|from|at)\s+(?:the\s+)?(?!(?:left|right|front|back)\b)(.+)",
+                     phrase)
+        if m and len(self.matches(m.group(1))) > 1:  # on / in / from a place
+            cands = self._need(m.group(1))
+            ref = self.resolve(m.group(3))
+            cands = [k for k in cands if k.id != ref.id]
+            if m.group(2).startswith("on"):  # resting on it: above its centre, nearest over it
+                above = [k for k in cands if k.xyz[2] > ref.xyz[2]]
+                return min(above or cands, key=lambda k: _flat(k.xyz, ref.xyz))
+            return min(cands, key=lambda k: sum((a - b) ** 2 for a, b in zip(  # in / from / at
+                k.xyz, ref.xyz, strict=True)))
         m = re.match(r"(.+?)\s+(left of|right of|in front of|behind|nearest to|closest to|"
-                     r"next to|near)\s+(.+)", phrase)
+                     r"next to|beside|near)\s+(.+)", phrase)
         if m:
             cands = self._need(m.group(1))
             ref = self.resolve(m.group(3))
@@ -185,7 +225,7 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         o = scene.resolve(m["obj"])
         return [_Stage("reach", f"reach(traj, {kp.format(o.id)}, scale=0.05)")]
 
-    m = (re.match(r"(?:pick up|pick|grab|take|grasp)\s+(?P<obj>.+?)\s+(?:and\s+)?(?:then\s+)?"
+    m = (re.match(r"(?:pick up|pick|grab|take|grasp|lift)\s+(?P<obj>.+?)\s+(?:and\s+)?(?:then\s+)?"
                   r"(?:put|place|drop|set|move|stack)\s+(?:it\s+)?(?:on top of|onto|on|into|inside"
                   r"|in|at|to)\s+(?P<tgt>.+)", t)
          or re.match(r"(?:put|place|move|drop|set|stack)\s+(?P<obj>.+?)\s+(?:on top of|onto|on|"

@@ -191,6 +191,23 @@ class LiberoEnv(gym.Env):
     def hand_pos(self) -> np.ndarray:
         return np.array(self._obs["robot0_eef_pos"], dtype=np.float64)
 
+    def scene_points(self) -> list[tuple[str, np.ndarray]]:
+        """Each object's and fixture's centre from the simulator (`(label, xyz metres)`, the
+        centre of its visual geoms' bounding box, as grounding labels and centres them): the
+        oracle stand-in for grounding (`--keypoints state`); then the calibrated anchors
+        (the table top's centre) that grounding also gets."""
+        from vls.envs.geometry import bounding_box
+        from vls.envs.libero.grounding import anchors, object_labels
+
+        geoms: dict[str, list[int]] = {}
+        for g, lab in object_labels(self).items():
+            geoms.setdefault(lab, []).append(g)
+        out = []
+        for lab, gs in geoms.items():
+            lo, hi = bounding_box(self.model, self.data, gs)
+            out.append((lab, 0.5 * (lo + hi)))
+        return out + anchors(self)
+
     def expert(self, seed: int = 0) -> Any:
         """The scripted expert for this episode (call after `reset`): `.get_action(obs) -> [7]`."""
         from vls.envs.libero.experts import make_expert

@@ -4,6 +4,11 @@ Labels are LIBERO's instance names with spaces ("akita black bowl 1", "plate 1",
 cabinet 1"): scenes hold several objects of one kind, and the BDDL goal names instances. Every
 visual geom (robosuite's group 1, what the cameras draw) of an object's or fixture's body tree
 carries its label; the robot, table, walls and floor are unlabelled.
+
+The table is no object to ground (it fills half the view, and grounding drops such masks as
+background), but instructions place things by it ("the bowl from table center"): `anchors`
+gives its top's centre as a robot knows it, from the calibration of its workspace (fixed for the
+scene, never read from the objects' state).
 """
 
 from __future__ import annotations
@@ -38,6 +43,15 @@ def object_labels(env: Any) -> dict[int, str]:
         if b in roots:
             out[g] = roots[b]
     return out
+
+
+def anchors(env: Any) -> list[tuple[str, np.ndarray]]:
+    """Calibrated scene points: `[("table", centre of the table top, metres)]`."""
+    m, d = env.model, env.data
+    g = m.geom("table_visual").id
+    top = d.geom_xpos[g].copy()
+    top[2] += m.geom_size[g][2]  # a box: half its height above its centre
+    return [("table", top)]
 
 
 def present(env: Any) -> list[str]:
