@@ -149,6 +149,51 @@ def test_gripper_events_grasp_and_drop(ckpt):
     assert c._execution_events(pts.positions(), hand) == []
 
 
+def test_finger_signal_grasps_and_drops(ckpt):
+    """With the state's finger joints named, a close is a grasp only if the fingers stopped
+    apart (something is between them), and the fingers shutting while closed is a drop."""
+    from dataclasses import replace
+
+    env = TabletopEnv("lift-red")
+    env.reset(seed=4)
+    pts = _Points()
+    program = compile_instruction("lift the red cube", pts.table())
+    cfg = ControllerConfig(finger_gap=(0, 1), grasp_distance=0.09)
+    c = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt), cfg)
+    c.begin(program, pts)
+    near = torch.tensor([0.0, 0.6, 0.08])  # 6 cm from the keypoint: a rim grasp
+    close, settle = np.array([0, 0, 0, 1.0]), cfg.grasp_settle
+    state = np.zeros(ckpt.config.obs_dim, np.float32)
+    c.state = state.copy()  # fingers shut to nothing: an empty hand
+    c.executed = [np.array([0, 0, 0, -1.0])] + [close] * settle
+    assert c._execution_events(pts.positions(), near) == [] and c.held is None
+    c.state[:2] = (0.011, -0.011)  # 2.2 cm apart: holding
+    c.executed = [np.array([0, 0, 0, -1.0])] + [close] * settle
+    assert c._execution_events(pts.positions(), near) == [Event.CLOSED] and c.held == 0
+    c.executed = [close]
+    assert c._execution_events(pts.positions(), near) == []  # still held
+    c.state[:2] = (0.001, -0.001)  # slipped out: the fingers closed on nothing
+    c.executed = [close]
+    assert c._execution_events(pts.positions(), near) == [Event.DROPPED] and c.held is None
+    # without the finger signal the same 6 cm close is no grasp at the default distance
+    plain = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt))
+    plain.begin(program, pts)
+    plain.state = state
+    plain.executed = [np.array([0, 0, 0, -1.0])] + [close] * settle
+    assert plain._execution_events(pts.positions(), near) == []
+    with pytest.raises(ValueError, match="finger_gap"):
+        replace(cfg, finger_gap=(7,))
+
+
+def test_libero_methods_read_the_fingers():
+    pytest.importorskip("libero.libero")
+    from vls.evaluation.methods import for_suite, get_method
+
+    m = for_suite(get_method("vls"), "libero-spatial")
+    assert m.controller.finger_gap == (7, 8) and m.controller.grasp_distance == 0.09
+    assert for_suite(get_method("vls"), "tabletop") == get_method("vls")
+
+
 def test_manager_queries_are_bounded(ckpt):
     class Counting:
         name = "counting"

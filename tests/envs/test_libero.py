@@ -252,5 +252,5 @@ def test_the_compiler_reads_a_libero_instruction_from_grounded_keypoints(env):
     labels = {k.id: k.label for k in table}
     grasp, place = program.stages[0].source, program.stages[-1].source
     assert [s.name for s in program.stages] == ["grasp", "carry", "place"]
-    assert f"kp[{[i for i, lab in labels.items() if lab == 'akita black bowl 1'][0]}]" in grasp
-    assert f"kp[{[i for i, lab in labels.items() if lab == 'plate 1'][0]}]" in place
+    assert f"kp[{next(i for i, lab in labels.items() if lab == 'akita black bowl 1')}]" in grasp
+    assert f"kp[{next(i for i, lab in labels.items() if lab == 'plate 1')}]" in place

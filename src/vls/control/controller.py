@@ -55,6 +55,15 @@ class ControllerConfig:
     drop_distance: float = 0.08  # m: the held keypoint this far from the hand -> DROPPED
     max_queries: int = 16  # stage-manager queries per episode before the offline rules take over
     base_floor: float = 0.15  # floor of R_base in the adaptive schedule (adaptive.py)
+    # The gripper's own signal, where the state has the finger joints (LIBERO's Panda: state
+    # indices 7, 8, metres): `finger_gap` = the two indices whose difference is the opening.
+    # A close held `grasp_settle` steps with the fingers stopped more than `hold_gap` apart is
+    # a grasp (an empty hand shuts to ~2 mm; a bowl's rim holds them ~2 cm apart), of the
+    # nearest keypoint if one is within `grasp_distance`; the fingers then shutting while
+    # still closed is a drop. None: the hand-keypoint distance alone decides (the suites
+    # without finger joints in their state).
+    finger_gap: tuple[int, int] | None = None
+    hold_gap: float = 0.008  # m
 
     def __post_init__(self) -> None:
         for k in ("lambda_max", "retry_gain", "max_boost", "grasp_distance", "drop_distance",
@@ -66,6 +75,9 @@ class ControllerConfig:
             raise ValueError("steer_eta must be in [0, 1]")
         if self.patience < 1 or self.max_queries < 0 or self.grasp_settle < 1:
             raise ValueError("patience and grasp_settle must be >= 1 and max_queries >= 0")
+        if self.finger_gap is not None and (len(self.finger_gap) != 2 or not all(
+                isinstance(i, int) and i >= 0 for i in self.finger_gap)):
+            raise ValueError("finger_gap must be two state indices")
 
 
 class VLSController(PolicyRunner):
@@ -191,16 +203,27 @@ class VLSController(PolicyRunner):
             self.grip_closed = closed
         # a close is judged once the fingers have had `grasp_settle` steps to shut: lifting at
         # once pulls the object out of half-closed fingers
+        holding = self._fingers_blocked()
         if self.close_pending and self.closed_steps >= self.config.grasp_settle:
             self.close_pending = False
             near = int(dist.argmin()) if len(dist) else None
-            if near is not None and float(dist[near]) <= self.config.grasp_distance:
+            if near is not None and float(dist[near]) <= self.config.grasp_distance \
+                    and holding is not False:
                 self.held = near
                 events.append(Event.CLOSED)
-        if self.held is not None and float(dist[self.held]) > self.config.drop_distance:
+        if self.held is not None and (float(dist[self.held]) > self.config.drop_distance
+                                      or (holding is False and self.grip_closed)):
             self.held = None
             events.append(Event.DROPPED)
         return events
+
+    def _fingers_blocked(self) -> bool | None:
+        """Whether the fingers stand apart (something between them), from the state's finger
+        joints; None where the config names none."""
+        gap = self.config.finger_gap
+        if gap is None or self.state is None:
+            return None
+        return abs(float(self.state[gap[0]] - self.state[gap[1]])) > self.config.hold_gap
 
     def _apply(self, event: Event, reward: float) -> None:
         ctx = StageContext(self.program, self.stage, self.chunk_index, reward, self.decisions)

@@ -26,6 +26,11 @@ class Suite:
     eef_gain: float = 1.0
     workspace: tuple[tuple[float, ...], tuple[float, ...]] | None = None
     tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # the controller's gripper events (vls.control.controller.ControllerConfig): the state's
+    # finger joints, and how near the hand a held keypoint is (None: the controller's default)
+    finger_gap: tuple[int, int] | None = None
+    grasp_distance: float | None = None
+    drop_distance: float | None = None
 
 
 def get_suite(name: str) -> Suite:
@@ -56,8 +61,11 @@ def get_suite(name: str) -> Suite:
         # current pose each step; the grip site (state[:3], the tcp) covers 0.22 of it per step
         # (least squares on 12 expert episodes of 60 steps over spatial, object and goal,
         # per episode 0.20-0.24, R^2 0.87: vls.envs.libero.calibration, 2026-12-15)
+        # the Panda's finger joints are state[7:9]; it takes a bowl by the rim, its tcp 4.4-6.8
+        # cm from the bowl's centre at the close (40 expert grasps, 2026-12-15)
         return Suite(name, suite_tasks(name), LIBERO_OOD, partial(_libero_env, name),
-                     step_m=0.05, eef_gain=0.22)
+                     step_m=0.05, eef_gain=0.22, finger_gap=(7, 8), grasp_distance=0.09,
+                     drop_distance=0.14)
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
 
 

@@ -33,7 +33,7 @@ import torch
 from vls.control import VLSController
 from vls.envs.suites import get_suite
 from vls.evaluation.grounding import keypoint_source
-from vls.evaluation.methods import get_method, unlearned_prior
+from vls.evaluation.methods import for_suite, get_method, unlearned_prior
 from vls.grounding.camera import GroundingError
 from vls.rewards.compiler import CompileError, compile_instruction
 from vls.rewards.decoding import DeltaEEF, Normalizer
@@ -153,7 +153,7 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     suite = get_suite(spec.suite)
     if spec.task not in suite.tasks:
         raise ValueError(f"unknown {spec.suite} task {spec.task!r}")
-    method = get_method(spec.method)
+    method = for_suite(get_method(spec.method), spec.suite)
     ckpt = _load(spec.policy, spec.suite)
     env = suite.make_env(spec.task, spec.ood)
     obs, info = env.reset(seed=spec.seed)

@@ -64,6 +64,20 @@ class Method:
     prior: bool = False  # steer N(0, I) instead of the policy (no-prior)
 
 
+def for_suite(method: Method, suite_name: str) -> Method:
+    """The method with its controller's gripper events set for the suite's robot (its finger
+    joints, how near the hand a held object's keypoint is); other suites keep the defaults."""
+    from dataclasses import replace
+
+    from vls.envs.suites import get_suite
+
+    suite = get_suite(suite_name)
+    changes = {k: getattr(suite, k) for k in ("finger_gap", "grasp_distance", "drop_distance")
+               if getattr(suite, k) is not None}
+    return replace(method, controller=replace(method.controller, **changes)) if changes \
+        else method
+
+
 def get_method(name: str) -> Method:
     m = re.fullmatch(r"vls-p(\d+)", name)
     if m:

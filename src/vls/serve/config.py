@@ -12,7 +12,7 @@ import torch
 
 from vls.envs.suites import SUITES, get_suite
 from vls.evaluation.episode import action_space
-from vls.evaluation.methods import Method, get_method
+from vls.evaluation.methods import Method, for_suite, get_method
 from vls.rewards.decoding import DeltaEEF
 from vls.serve.protocol import ProtocolError
 from vls.serve.synthesis import ServeConfigError, check_vlm, make_vlm
@@ -131,7 +131,7 @@ class Engine:
 
     @classmethod
     def load(cls, config: ServeConfig) -> Engine:
-        method = resolve_method(config.method, config.steering)
+        method = for_suite(resolve_method(config.method, config.steering), config.suite)
         try:
             ckpt = checkpoint.load(config.policy)
         except (checkpoint.CheckpointError, OSError) as e:
