@@ -229,3 +229,17 @@ def test_relations_without_a_candidate_are_clear_errors():
                             "the stove", LIBERO)
     with pytest.raises(CompileError, match="ambiguous"):
         compile_instruction("pick the akita black bowl and place it on the plate", LIBERO)
+
+
+def test_a_bowl_is_grasped_anywhere_on_its_rim_a_cube_at_its_centre():
+    program = compile_instruction("pick the akita black bowl between the plate and the ramekin "
+                                  "and place it on the plate", BETWEEN)
+    bowl = BETWEEN[1].xyz
+    rim = (bowl[0] + 0.045, bowl[1], bowl[2])  # the policy's own grasp: a finger inside the rim
+    far = (bowl[0] + 0.12, bowl[1], bowl[2])
+    assert score(program, 0, down_to(rim)) > 0.75 > 0.4 > score(program, 0, down_to(far))
+    cube = compile_instruction("pick up the red cube and put it on the plate", SCENE)
+    red = SCENE[0].xyz
+    beside = score(cube, 0, down_to((red[0] + 0.045, red[1], red[2])))
+    assert beside < 0.5 < score(cube, 0, down_to(red))  # 4.5 cm off a cube is a miss
+    assert "radius" not in cube.stages[0].source

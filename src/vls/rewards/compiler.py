@@ -39,6 +39,10 @@ SYNONYMS = {"block": "cube", "box": "cube", "brick": "cube", "puck": "puck", "li
             "toggle": "switch", "knob": "handle", "bin": "bowl", "container": "bowl",
             "sliding": "window", "slider": "window"}
 STOP = {"the", "a", "an", "it", "that", "this", "one", "of", "to", "please", "object"}
+# Objects wider than a hand's opening are taken by the rim or edge, not at their centre: the
+# grasp stage accepts the hand anywhere within this horizontal radius (metres, about the
+# object's own: a kitchen bowl is 12-15 cm across, a plate 20) of the object's centre keypoint
+WIDE = {"bowl": 0.06, "plate": 0.09}
 
 
 class CompileError(RewardProgramError):
@@ -199,11 +203,20 @@ def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[flo
     return tuple(v / n for v in d) if n > 1e-6 else tuple(default)
 
 
-def _grasp(obj: str) -> _Stage:
+def _grasp(obj: str, radius: float = 0.0) -> _Stage:
     """Down onto `obj` from above with the fingers open until they are around it; the policy
-    closes them (the stage ends with the close)."""
+    closes them (the stage ends with the close). `radius`: a wide object's (`WIDE`) hand may end
+    anywhere within it, horizontally."""
+    if radius > 0:
+        return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
+                               f"scale=0.02, radius={radius:.3f}), gripper_open_until_near("
+                               f"traj, grip, {obj}, radius={radius + 0.02:.3f}))", "close")
     return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
                            f"scale=0.02), gripper_open_until_near(traj, grip, {obj}))", "close")
+
+
+def _grasp_radius(label: str) -> float:
+    return max((r for noun, r in WIDE.items() if noun in _words(label)), default=0.0)
 
 
 def _plan(text: str, scene: _Scene) -> list[_Stage]:
@@ -233,7 +246,7 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
     if m:
         o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
         above = f"{kp.format(g.id)} + {_vec((0, 0, 0.10))}"
-        return [_grasp(kp.format(o.id)),
+        return [_grasp(kp.format(o.id), _grasp_radius(o.label)),
                 _Stage("carry", f"soft_and(reach(traj, {above}), "
                                 f"above_plane(traj[:, 1:], {kp.format(g.id)}[2] + 0.02), "
                                 "gripper_held_closed(grip))"),

@@ -69,13 +69,21 @@ def above_plane(path: Tensor, z: float | Tensor, margin: float = 0.01) -> Tensor
 
 
 def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
-                        scale: float = 0.05) -> Tensor:
+                        scale: float = 0.05, radius: float = 0.0) -> Tensor:
     """End at p, arriving from above: the path's last half keeps within the cylinder over p
-    and does not dip below p's height before the end."""
+    and does not dip below p's height before the end. `radius` (metres): anywhere within that
+    horizontal distance of p counts as p (a wide object, a bowl, is taken by its rim, wherever
+    the policy's own grasp puts the hand); 0 = p itself."""
     k = path.shape[1] // 2
     tail = path[:, k:]
-    lateral = torch.linalg.vector_norm(tail[..., :2] - p[:2], dim=-1).mean(dim=1)
-    end = reach(path, p, scale)
+    lateral = torch.relu(torch.linalg.vector_norm(tail[..., :2] - p[:2], dim=-1) - radius
+                         ).mean(dim=1)
+    if radius > 0:
+        off = path[:, -1] - p
+        flat = torch.relu(torch.linalg.vector_norm(off[:, :2], dim=-1) - radius)
+        end = closeness(torch.sqrt(flat ** 2 + off[:, 2] ** 2 + 1e-12), scale)
+    else:
+        end = reach(path, p, scale)
     over = above_plane(tail[:, :-1], float(p[2]) - 0.01, margin=0.01) if tail.shape[1] > 1 \
         else torch.ones_like(end)
     return soft_and(end, closeness(lateral, scale + height), over)
