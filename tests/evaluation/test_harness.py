@@ -146,7 +146,10 @@ def test_ray_backend_matches_the_process_backend(tmp_path):
     local = harness.evaluate(specs, tmp_path / "local", workers=1, progress=False)
     on_ray = harness.evaluate(specs, tmp_path / "ray", workers=2, backend="ray", progress=False)
     key = harness.record_key
-    assert sorted(map(_strip, local), key=key) == sorted(map(_strip, on_ray), key=key)
+    a, b = sorted(map(_strip, local), key=key), sorted(map(_strip, on_ray), key=key)
+    diff = [(x["task"], k, x.get(k), y.get(k)) for x, y in zip(a, b, strict=True)
+            for k in sorted(set(x) | set(y)) if x.get(k) != y.get(k)]
+    assert not diff, diff
 
 
 def test_itps_objective_is_one_reach_to_the_instruction_s_target():

@@ -130,8 +130,11 @@ class _Worker:
                 self.proc = self._start(memory_mb)
                 ready = self._readline(timeout_s + STARTUP_S)
                 if ready != "ready":
+                    code = self.proc.poll()
                     self._kill()
-                    raise RewardProgramError("the sandbox's check process failed to start")
+                    said = "no answer in time" if ready is None else f"it said {ready[:200]!r}"
+                    raise RewardProgramError("the sandbox's check process failed to start ("
+                                             f"exit code {code}, {said})")
             assert self.proc.stdin is not None
             try:
                 self.proc.stdin.write(json.dumps(request) + "\n")
