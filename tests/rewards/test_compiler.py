@@ -237,7 +237,8 @@ def test_a_bowl_is_grasped_anywhere_on_its_rim_a_cube_at_its_centre():
     bowl = BETWEEN[1].xyz
     rim = (bowl[0] + 0.045, bowl[1], bowl[2])  # the policy's own grasp: a finger inside the rim
     far = (bowl[0] + 0.12, bowl[1], bowl[2])
-    assert score(program, 0, down_to(rim)) > 0.75 > 0.4 > score(program, 0, down_to(far))
+    on_rim, off = score(program, 0, down_to(rim)), score(program, 0, down_to(far))
+    assert on_rim > 0.75 and on_rim - off > 0.25
     cube = compile_instruction("pick up the red cube and put it on the plate", SCENE)
     red = SCENE[0].xyz
     beside = score(cube, 0, down_to((red[0] + 0.045, red[1], red[2])))

@@ -75,6 +75,20 @@ def test_gripper_closes_at_wants_open_fingers_until_the_object():
     assert P.gripper_closes_at(away, -torch.ones(1, 7), cube).item() > 0.99
 
 
+def test_gripper_shuts_there_halves_an_open_hand_at_the_object_only():
+    bowl = torch.tensor([0.0, 0.0, 0.0])
+    to_rim = line([0.0, 0.15, 0.10], [0.0, 0.045, 0.0], n=9)  # 8 actions, ending at its rim
+    shut = torch.tensor([[-1.0] * 4 + [1.0] * 4])
+    r = lambda path, grip: P.gripper_shuts_there(path, grip, bowl, radius=0.06).item()  # noqa
+    assert r(to_rim, shut) > 0.98
+    assert r(to_rim, -torch.ones(1, 8)) == pytest.approx(0.5, abs=0.03)
+    elsewhere = line([0.0, 0.3, 0.10], [0.0, 0.2, 0.0], n=9)
+    assert r(elsewhere, -torch.ones(1, 8)) > 0.99  # not there: not judged
+    grip = (-torch.ones(1, 8)).requires_grad_(True)
+    P.gripper_shuts_there(to_rim, grip, bowl).sum().backward()
+    assert (grip.grad[0, -4:] > 0).all() and (grip.grad[0, :4] == 0).all()  # close at the end
+
+
 def test_every_primitive_is_batched_bounded_and_differentiable():
     torch.manual_seed(0)
     path = (0.1 * torch.randn(5, 9, 3)).requires_grad_(True)

@@ -207,10 +207,12 @@ def _grasp(obj: str, radius: float = 0.0) -> _Stage:
     """Down onto `obj` from above with the fingers open until they are around it; the policy
     closes them (the stage ends with the close). `radius`: a wide object's (`WIDE`) hand may end
     anywhere within it, horizontally."""
-    if radius > 0:
+    if radius > 0:  # ... and shuts there: at a rim the policy's own close may not come
         return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
                                f"scale=0.02, radius={radius:.3f}), gripper_open_until_near("
-                               f"traj, grip, {obj}, radius={radius + 0.02:.3f}))", "close")
+                               f"traj, grip, {obj}, radius={radius + 0.02:.3f}), "
+                               f"gripper_shuts_there(traj, grip, {obj}, radius={radius:.3f}))",
+                      "close")
     return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
                            f"scale=0.02), gripper_open_until_near(traj, grip, {obj}))", "close")
 

@@ -141,6 +141,17 @@ def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float
     return 1.0 - (far * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
 
 
+def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.06,
+                        last: int = 4, sharpness: float = 5.0, margin: float = 0.005) -> Tensor:
+    """A path that ends within `radius` of p also shuts the gripper over its last `last`
+    actions; one that ends elsewhere is not judged. In [0.5, 1]: an open hand at p halves the
+    score (it grasps nothing), closing on the way is left to `gripper_open_until_near`."""
+    near = 1.0 - torch.sigmoid((torch.linalg.vector_norm(path[:, -1] - p, dim=-1) - radius)
+                               / margin)  # [B]
+    closed = torch.sigmoid(sharpness * grip[:, -last:]).mean(dim=1)  # [B]
+    return 1.0 - 0.5 * near * (1.0 - closed)
+
+
 def gripper_closes_at(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.015,
                       sharpness: float = 5.0, margin: float = 0.005) -> Tensor:
     """A grasp of p: the gripper is open while the hand is farther than `radius` metres from p
@@ -178,4 +189,5 @@ PRIMITIVES = {f.__name__: f for f in (
     dist_end, dist_min, dist_mean, closeness, squash, reach, touch, reach_then_hold, above_plane,
     approach_from_above, inside_box, away_from, move_along, gripper_closed_at_end,
     gripper_open_at_end, gripper_held_closed, gripper_open_until_near, gripper_closes_at,
+    gripper_shuts_there,
     smoothness, soft_and, soft_or)}
