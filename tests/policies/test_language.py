@@ -109,6 +109,8 @@ def test_a_language_conditioned_policy_follows_its_instruction(kind, tiny_encode
     state = np.zeros(5, np.float32)
     with pytest.raises(ValueError, match="language-conditioned"):
         runner.act(state)
+    with pytest.raises(ValueError, match="needs the task's instruction"):
+        runner.set_instruction("  ")
     means = {}
     for text in ("push the cube left", "push the cube right"):
         runner.reset(0)

@@ -31,6 +31,10 @@ class PolicyRunner:
         if self.cfg.language:
             from vls.policies.language import get_encoder
 
+            if not isinstance(text, str) or not text.strip():
+                raise ValueError("this policy is language-conditioned: it needs the task's "
+                                 f"instruction, got {text!r}")
+
             emb = get_encoder(self.cfg.language).embed([text])
             if emb.shape[1] != self.cfg.language_dim:
                 raise ValueError(f"the encoder {self.cfg.language} gives {emb.shape[1]}-d "
