@@ -104,6 +104,7 @@ class LiberoEnv(gym.Env):
         n = sum(k for _, k in self.state_fields())
         self.observation_space = Box(-np.inf, np.inf, (n,), dtype=np.float64)
         self.steps, self.init_index = 0, 0
+        self._label_geoms: dict[str, list[int]] | None = None  # label -> visual geoms
         self._obs: dict[str, np.ndarray] = {}
 
     # -- schema ------------------------------------------------------------------------------
@@ -199,11 +200,12 @@ class LiberoEnv(gym.Env):
         from vls.envs.geometry import bounding_box
         from vls.envs.libero.grounding import anchors, object_labels
 
-        geoms: dict[str, list[int]] = {}
-        for g, lab in object_labels(self).items():
-            geoms.setdefault(lab, []).append(g)
+        if self._label_geoms is None:  # the geom tree is fixed: group it once per env
+            self._label_geoms = {}
+            for g, lab in object_labels(self).items():
+                self._label_geoms.setdefault(lab, []).append(g)
         out = []
-        for lab, gs in geoms.items():
+        for lab, gs in self._label_geoms.items():
             lo, hi = bounding_box(self.model, self.data, gs)
             out.append((lab, 0.5 * (lo + hi)))
         return out + anchors(self)
