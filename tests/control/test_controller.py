@@ -191,6 +191,9 @@ def test_libero_methods_read_the_fingers():
 
     m = for_suite(get_method("vls"), "libero-spatial")
     assert m.controller.finger_gap == (7, 8) and m.controller.grasp_distance == 0.09
+    # LIBERO's dev-tuned guidance (vls.envs.suites): a lower ceiling, per-dimension gradients
+    assert m.controller.lambda_max == 8.0 and m.steering.grad_norm == "unit-dim"
+    assert for_suite(get_method("no-prior"), "libero-spatial").steering.grad_norm == "unit-dim"
     assert for_suite(get_method("vls"), "tabletop") == get_method("vls")
 
 

@@ -75,18 +75,27 @@ def test_gripper_closes_at_wants_open_fingers_until_the_object():
     assert P.gripper_closes_at(away, -torch.ones(1, 7), cube).item() > 0.99
 
 
-def test_gripper_shuts_there_halves_an_open_hand_at_the_object_only():
+def test_gripper_shuts_there_asks_every_action_at_the_rim_to_close():
     bowl = torch.tensor([0.0, 0.0, 0.0])
     to_rim = line([0.0, 0.15, 0.10], [0.0, 0.045, 0.0], n=9)  # 8 actions, ending at its rim
-    shut = torch.tensor([[-1.0] * 4 + [1.0] * 4])
+    shut = torch.tensor([[-1.0] * 6 + [1.0] * 2])  # the last two start at the rim: shut there
     r = lambda path, grip: P.gripper_shuts_there(path, grip, bowl, radius=0.06).item()  # noqa
     assert r(to_rim, shut) > 0.98
-    assert r(to_rim, -torch.ones(1, 8)) == pytest.approx(0.5, abs=0.03)
+    assert r(to_rim, -torch.ones(1, 8)) < 0.8  # its one action at the rim left open
     elsewhere = line([0.0, 0.3, 0.10], [0.0, 0.2, 0.0], n=9)
     assert r(elsewhere, -torch.ones(1, 8)) > 0.99  # not there: not judged
+    above = line([0.0, 0.045, 0.10], [0.0, 0.045, 0.05], n=9)  # over the rim, 5 cm up
+    assert r(above, -torch.ones(1, 8)) > 0.99  # too high to close: not judged
+    # already at the rim: the chunk's first actions (the ones executed) are asked to close,
+    # not only its last ones, which the next chunk would replace
+    hold = line([0.0, 0.045, 0.0], [0.0, 0.046, 0.0], n=9)
+    assert r(hold, -torch.ones(1, 8)) == pytest.approx(0.5, abs=0.01)  # open all along: halved
+    grip = (-torch.ones(1, 8)).requires_grad_(True)
+    P.gripper_shuts_there(hold, grip, bowl).sum().backward()
+    assert (grip.grad[0] > 0).all()
     grip = (-torch.ones(1, 8)).requires_grad_(True)
     P.gripper_shuts_there(to_rim, grip, bowl).sum().backward()
-    assert (grip.grad[0, -4:] > 0).all() and (grip.grad[0, :4] == 0).all()  # close at the end
+    assert (grip.grad[0, -1] > 0) and (grip.grad[0, :4].abs() < 1e-6).all()  # only at the rim
 
 
 def test_every_primitive_is_batched_bounded_and_differentiable():

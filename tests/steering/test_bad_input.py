@@ -79,6 +79,19 @@ def test_gradient_clip_and_unit_scaling():
     assert torch.equal(zero, torch.zeros(1, 2, 2))
 
 
+def test_unit_dim_scales_each_action_dimension_on_its_own():
+    # a gripper gradient 100x smaller than the position's keeps its share under "unit-dim"
+    g = torch.zeros(1, 4, 3)
+    g[0, :, 0] = torch.tensor([3.0, -3.0, 3.0, -3.0])  # position: RMS 3
+    g[0, :, 2] = 0.03  # gripper: RMS 0.03; dimension 1 (rotation) untouched by the reward
+    whole, _, _ = safe_gradient(g, "unit", 1.0)
+    per_dim, _, _ = safe_gradient(g, "unit-dim", 1.0)
+    assert whole[0, :, 2].abs().max() < 0.02
+    assert torch.allclose(per_dim[0, :, 0], torch.tensor([1.0, -1.0, 1.0, -1.0]))
+    assert torch.allclose(per_dim[0, :, 2], torch.ones(4))
+    assert torch.equal(per_dim[0, :, 1], torch.zeros(4))  # zero stays zero
+
+
 def test_non_finite_denoiser_output_raises():
     policy = make_policy("ddim")
     policy.network.out.bias.data[0] = float("nan")

@@ -66,16 +66,21 @@ class Method:
 
 def for_suite(method: Method, suite_name: str) -> Method:
     """The method with its controller's gripper events set for the suite's robot (its finger
-    joints, how near the hand a held object's keypoint is); other suites keep the defaults."""
+    joints, how near the hand a held object's keypoint is) and the suite's guidance ceiling and
+    gradient normalisation (`Suite.lambda_max`, `Suite.grad_norm`: every gradient-steered method
+    of the suite gets the same); other suites keep the defaults."""
     from dataclasses import replace
 
     from vls.envs.suites import get_suite
 
     suite = get_suite(suite_name)
-    changes = {k: getattr(suite, k) for k in ("finger_gap", "grasp_distance", "drop_distance")
-               if getattr(suite, k) is not None}
-    return replace(method, controller=replace(method.controller, **changes)) if changes \
-        else method
+    fields = ("finger_gap", "grasp_distance", "drop_distance", "lambda_max")
+    changes = {k: getattr(suite, k) for k in fields if getattr(suite, k) is not None}
+    if changes:
+        method = replace(method, controller=replace(method.controller, **changes))
+    if suite.grad_norm is not None and method.steering is not None:
+        method = replace(method, steering=method.steering.replace(grad_norm=suite.grad_norm))
+    return method
 
 
 def get_method(name: str) -> Method:

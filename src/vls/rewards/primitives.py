@@ -142,14 +142,24 @@ def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float
 
 
 def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.06,
-                        last: int = 4, sharpness: float = 5.0, margin: float = 0.005) -> Tensor:
-    """A path that ends within `radius` of p also shuts the gripper over its last `last`
-    actions; one that ends elsewhere is not judged. In [0.5, 1]: an open hand at p halves the
-    score (it grasps nothing), closing on the way is left to `gripper_open_until_near`."""
-    near = 1.0 - torch.sigmoid((torch.linalg.vector_norm(path[:, -1] - p, dim=-1) - radius)
-                               / margin)  # [B]
-    closed = torch.sigmoid(sharpness * grip[:, -last:]).mean(dim=1)  # [B]
-    return 1.0 - 0.5 * near * (1.0 - closed)
+                        height: float = 0.02, margin: float = 0.005) -> Tensor:
+    """Where the hand is at p, the gripper shuts: every action that starts (at path[:, t])
+    within `radius` metres of p horizontally and `height` of its height is asked to close;
+    a path that is never there is not judged. In [0.5, 1]: the share of those actions left open
+    halves the score at most (an open hand at p grasps nothing; closing on the way is left to
+    `gripper_open_until_near`). Judged at every step, not at the chunk's end: only the first
+    `n_action_steps` of a chunk run before the next is planned, so a close asked for at the end
+    would be put off chunk after chunk."""
+    start = path[:, :-1] - p  # [B, T, 3]
+    flat = torch.linalg.vector_norm(start[..., :2], dim=-1)
+    there = torch.sigmoid((radius - flat) / margin) * torch.sigmoid(
+        (height - start[..., 2].abs()) / margin)  # [B, T]
+    # how open, linear in the command (-1 open .. +1 closed): a sigmoid would be flat at the
+    # policy's -1, and its gradient, beside the path's, too small to ever start the close
+    open_ = ((1.0 - grip) / 2.0).clamp(0.0, 1.0)  # [B, T]
+    # the share of the actions there left open (fewer than one action there: counted as one)
+    left_open = (there * open_).sum(dim=1) / there.sum(dim=1).clamp_min(1.0)
+    return 1.0 - 0.5 * left_open
 
 
 def gripper_closes_at(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.015,

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 GradientTarget = Literal["x0", "noisy"]
-GradNorm = Literal["clip", "unit", "none"]
+GradNorm = Literal["clip", "unit", "unit-dim", "none"]
 Potential = Literal["current", "max", "diff", "sum"]
 Resampler = Literal["multinomial", "systematic"]
 Selection = Literal["best", "sample"]
@@ -21,7 +21,7 @@ NonFinite = Literal["raise", "penalize"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "gradient_target": ("x0", "noisy"),
-    "grad_norm": ("clip", "unit", "none"),
+    "grad_norm": ("clip", "unit", "unit-dim", "none"),
     "fk_potential": ("current", "max", "diff", "sum"),
     "fk_resampler": ("multinomial", "systematic"),
     "selection": ("best", "sample"),

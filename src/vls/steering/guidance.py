@@ -89,6 +89,9 @@ def safe_gradient(g: Tensor, mode: str, clip: float) -> tuple[Tensor, float, int
         g = g * (clip / rms.clamp_min(clip))[:, None, None]
     elif mode == "unit":
         g = g / torch.where(rms > 0, rms, torch.ones_like(rms))[:, None, None]
+    elif mode == "unit-dim":  # each action dimension's RMS over T scaled to 1 (where non-zero)
+        dim_rms = g.pow(2).mean(dim=1, keepdim=True).sqrt()  # [B, 1, D]
+        g = g / torch.where(dim_rms > 0, dim_rms, torch.ones_like(dim_rms))
     return g, float(rms.mean()), bad
 
 
