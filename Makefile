@@ -3,12 +3,15 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
-# LeRobot's policy code for tests/policies/lerobot lives in a venv of its own (see pyproject's
-# `lerobot` extra): lerobot 0.4.4 needs --no-deps, which an extra cannot say. The `sim` extra
-# (metaworld, mujoco, h5py, scipy: about 15 s, 190 MB more) runs `vls eval --policy
-# lerobot:PATH` on the tabletop in tests/policies/lerobot/test_eval.py.
+# LeRobot for tests/policies/lerobot lives in a venv of its own: lerobot 0.7.1 (its current
+# release) needs Python >= 3.12 and numpy 2, and brings its own torch (2.14, from PyPI a CUDA
+# build: about 5.8 GB in the venv, 75 s to install on these machines). It is installed first, the
+# ordinary way, and vls after it: vls's torch range then keeps LeRobot's torch. The `sim` extra
+# runs `vls eval --policy lerobot:PATH` on the tabletop (tests/policies/lerobot/test_eval.py).
 LR_VENV ?= .venv-lerobot
 LR_STAMP = $(LR_VENV)/.installed
+LR_PYTHON ?= $(shell for p in python3.12 $$(ls -d $$HOME/.pyenv/versions/3.12*/bin/python3.12 \
+  2>/dev/null); do $$p -c '' 2>/dev/null && { command -v $$p; } && break; done)
 
 .PHONY: demo test lint bench clean lerobot
 
@@ -17,13 +20,18 @@ $(STAMP): pyproject.toml
 	@ldconfig -p | grep -q libOSMesa.so || { apt-get update -qq && apt-get install -y -qq libosmesa6; } \
 	  || { echo "install Debian's libosmesa6 (apt-get install libosmesa6) for rendering" >&2; exit 1; }
 	$(PYTHON) -m venv $(VENV)
+	@# the CPU wheel of torch that lies on these machines' disk; pyproject's range then keeps it
+	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
 $(LR_STAMP): pyproject.toml
-	$(PYTHON) -m venv $(LR_VENV)
+	@test -n "$(LR_PYTHON)" || { echo "make lerobot needs Python 3.12 (lerobot 0.7 requires it):" \
+	  "install it, or name it: make LR_PYTHON=/path/to/python3.12" >&2; exit 1; }
+	rm -rf $(LR_VENV)
+	$(LR_PYTHON) -m venv $(LR_VENV)
+	$(LR_VENV)/bin/python -m pip install --quiet 'lerobot[diffusion,smolvla,pi,dataset,training]==0.7.1'
 	$(LR_VENV)/bin/python -m pip install --quiet -e '.[lerobot,sim]'
-	$(LR_VENV)/bin/python -m pip install --quiet --no-deps lerobot==0.4.4
 	touch $(LR_STAMP)
 
 lerobot: $(LR_STAMP)

@@ -1,6 +1,6 @@
 """`vls eval --policy lerobot:PATH`: a LeRobot policy as the evaluation's base policy.
 
-`load_lerobot(path, suite)` loads what LeRobot 0.4.x `save_pretrained` writes into one folder (the
+`load_lerobot(path, suite)` loads what LeRobot's `save_pretrained` writes into one folder (the
 policy's `config.json` + `model.safetensors`, and its `policy_preprocessor.json` /
 `policy_postprocessor.json` pipelines with their state files) and returns a `LeRobotCheckpoint`,
 which `PolicyRunner`, `VLSController`, `action_space` and `unlearned_prior` use as they use a vls
@@ -31,7 +31,7 @@ which `PolicyRunner`, `VLSController`, `action_space` and `unlearned_prior` use 
 Supported: a LeRobot DiffusionPolicy without images (epsilon prediction, DDPM or DDIM) whose
 inputs are `observation.state` `(P,)` and `observation.environment_state` `(E,)` with P + E the
 suite's state size (the suite's state vector is split there; on the tabletop, e.g., P = 4: tcp
-xyz and gripper, and E = 37, the scene; LeRobot 0.4.4's DiffusionPolicy
+xyz and gripper, and E = 37, the scene; LeRobot's DiffusionPolicy
 requires an image or an environment state besides `observation.state`), and whose `action` has
 the suite's action size. Anything else is refused with a `LeRobotPolicyError` naming the
 mismatch. Runs on the CPU.

@@ -136,3 +136,62 @@ def mean_final_reward(policy, pre, post, config, reward, observation, seeds=rang
             policy.select_action(pre(observation(s)))
             rewards.append(steering.last_results[0].rewards.mean())
     return torch.stack(rewards).mean().item()
+
+
+PI_WIDTH = 64  # the tiny Gemma's width (the VLM's and the action expert's)
+
+
+def pi_policy(kind: str, tokenizer_dir: Path, steps: int = 5, seed: int = 0):
+    """PI0 or PI05 (`kind` "pi0" | "pi05") at toy sizes (50M parameters, nearly all of them
+    PaliGemma's 257k-token embedding): chunk 8, 4 executed, actions padded 3 -> 8.
+
+    LeRobot builds these models from fixed variants only (Gemma 300M / 2B, SigLIP so400m: about
+    3B parameters, too large for these tests), so while the policy is built its variant table
+    returns a 2-layer Gemma of width 64 and the PaliGemma it builds gets a 1-layer SigLIP of
+    width 32. Only sizes change; every module and code path is LeRobot's own."""
+    if kind == "pi0":
+        import lerobot.policies.pi0.modeling_pi0 as modeling
+        from lerobot.policies.pi0.configuration_pi0 import PI0Config as Config
+        from lerobot.policies.pi0.processor_pi0 import make_pi0_pre_post_processors as make
+        policy_class = modeling.PI0Policy
+    elif kind == "pi05":
+        import lerobot.policies.pi05.modeling_pi05 as modeling
+        from lerobot.policies.pi05.configuration_pi05 import PI05Config as Config
+        from lerobot.policies.pi05.processor_pi05 import make_pi05_pre_post_processors as make
+        policy_class = modeling.PI05Policy
+    else:
+        raise ValueError(kind)
+    build_paligemma = modeling.PaliGemmaForConditionalGenerationWithPiGemma
+
+    def tiny_gemma(variant: str):
+        return modeling.GemmaConfig(width=PI_WIDTH, depth=2, mlp_dim=128, num_heads=2,
+                                    num_kv_heads=1, head_dim=16)
+
+    def tiny_paligemma(config):
+        v = config.vision_config  # LeRobot has just set SigLIP so400m's sizes here
+        v.hidden_size, v.intermediate_size, v.num_hidden_layers = 32, 64, 1
+        v.num_attention_heads, v.patch_size, v.projection_dim = 2, 8, PI_WIDTH
+        return build_paligemma(config=config)
+
+    cfg = Config(
+        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (4,)),
+                        "observation.images.top": PolicyFeature(FeatureType.VISUAL, (3, 32, 32))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (3,))},
+        chunk_size=8, n_action_steps=4, max_state_dim=8, max_action_dim=8,
+        num_inference_steps=steps, image_resolution=(32, 32), tokenizer_max_length=12,
+        text_tokenizer_name=str(tokenizer_dir), device="cpu")
+    variants = modeling.get_gemma_config
+    modeling.get_gemma_config = tiny_gemma
+    modeling.PaliGemmaForConditionalGenerationWithPiGemma = tiny_paligemma
+    try:
+        torch.manual_seed(seed)
+        policy = policy_class(cfg).eval()
+    finally:
+        modeling.get_gemma_config = variants
+        modeling.PaliGemmaForConditionalGenerationWithPiGemma = build_paligemma
+    quantiles = {"q01": ACTION_STATS["min"], "q99": ACTION_STATS["max"]}  # PI05: quantiles
+    stats = {"observation.state": {"mean": torch.zeros(4), "std": torch.ones(4),
+                                   "q01": -torch.ones(4), "q99": torch.ones(4)},
+             "action": {**ACTION_STATS, **quantiles}}
+    pre, post = make(cfg, dataset_stats=stats)
+    return policy, pre, post

@@ -26,7 +26,7 @@ def rollout(policy, pre, post, steps=20, seed=3):
 
 
 @pytest.mark.parametrize("scheduler", ["DDIM", "DDPM"])
-def test_guidance_off_one_particle_is_lerobots_select_action(scheduler):
+def test_diffusion_guidance_off_one_particle_is_lerobots_select_action(scheduler):
     policy, pre, post = diffusion_policy(scheduler)
     expected = rollout(policy, pre, post)  # 20 actions: 3 chunks (8 executed each), 2 refills
     steering = vsl.attach(policy, reach, preset("base"), postprocessor=post)
@@ -36,7 +36,7 @@ def test_guidance_off_one_particle_is_lerobots_select_action(scheduler):
     assert torch.equal(got, expected)
 
 
-def test_the_view_is_a_denoising_policy_with_lerobots_schedule():
+def test_diffusion_the_view_is_a_denoising_policy_with_lerobots_schedule():
     policy, _, _ = diffusion_policy("DDIM", steps=8)
     view = vlr.make_view(policy)
     assert isinstance(view, DenoisingPolicy) and isinstance(view, vlr.LeRobotDiffusion)
@@ -47,7 +47,7 @@ def test_the_view_is_a_denoising_policy_with_lerobots_schedule():
     assert [view.timestep(i) for i in range(8)] == [int(t) for t in scheduler.timesteps]
 
 
-def test_the_reward_sees_real_units_from_the_current_step():
+def test_diffusion_the_reward_sees_real_units_from_the_current_step():
     policy, pre, post = diffusion_policy("DDIM")
     seen = []
 
@@ -73,7 +73,7 @@ def mean_final_reward(policy, pre, post, config, eta=0.0):
 
 
 @pytest.mark.parametrize("scheduler", ["DDIM", "DDPM"])
-def test_guidance_raises_the_reward(scheduler):
+def test_diffusion_guidance_raises_the_reward(scheduler):
     policy, pre, post = diffusion_policy(scheduler)
     off = preset("base", particles=8)
     r_off = mean_final_reward(policy, pre, post, off)
@@ -82,7 +82,7 @@ def test_guidance_raises_the_reward(scheduler):
 
 
 @pytest.mark.parametrize(("scheduler", "eta"), [("DDIM", 0.5), ("DDPM", 0.0)])
-def test_fk_resamples_with_the_stochastic_variant(scheduler, eta):
+def test_diffusion_fk_resamples_with_the_stochastic_variant(scheduler, eta):
     policy, pre, post = diffusion_policy(scheduler)
     cfg = preset("base", particles=16, fk=True, fk_lambda=20.0)
     steering = vsl.attach(policy, reach, cfg, postprocessor=post, eta=eta)
@@ -96,14 +96,14 @@ def test_fk_resamples_with_the_stochastic_variant(scheduler, eta):
     assert r_fk > mean_final_reward(policy, pre, post, cfg.replace(fk=False), eta=eta) + 0.05
 
 
-def test_fk_on_lerobots_deterministic_ddim_is_refused():
+def test_diffusion_fk_on_lerobots_deterministic_ddim_is_refused():
     policy, pre, post = diffusion_policy("DDIM")
     vsl.attach(policy, reach, preset("base", particles=4, fk=True), postprocessor=post)
     with pytest.raises(Exception, match="stochastic sampler"):
         policy.select_action(pre(diffusion_observation(0)))
 
 
-def test_full_preset_and_a_batch_of_observations():
+def test_diffusion_full_preset_and_a_batch_of_observations():
     policy, pre, post = diffusion_policy("DDPM")
     steering = vsl.attach(policy, reach, preset("vls", particles=4), postprocessor=post)
     obs = {k: torch.cat([v, -v]) for k, v in diffusion_observation(0).items()}
@@ -112,7 +112,7 @@ def test_full_preset_and_a_batch_of_observations():
     assert steering.last_results[0].denoiser_calls == 4 * 8  # inner MCMC M = 4 for diffusion
 
 
-def test_detach_restores_the_policy_exactly():
+def test_diffusion_detach_restores_the_policy_exactly():
     policy, pre, post = diffusion_policy("DDPM")
     model = policy.diffusion
     attrs = dict(model.__dict__)
@@ -134,7 +134,7 @@ def test_detach_restores_the_policy_exactly():
     steering.detach()  # a second detach is a no-op
 
 
-def test_bad_uses_are_refused():
+def test_diffusion_bad_uses_are_refused():
     policy, pre, post = diffusion_policy("DDIM")
     with pytest.raises(PolicyError, match="SteeringConfig"):
         vsl.attach(policy, reach, {"particles": 4}, postprocessor=post)
@@ -147,7 +147,7 @@ def test_bad_uses_are_refused():
         policy.select_action(batch, noise=torch.zeros(1, 16, 3))
 
 
-def test_without_a_postprocessor_the_reward_sees_the_policys_own_units():
+def test_diffusion_without_a_postprocessor_the_reward_sees_the_policys_own_units():
     policy, pre, _ = diffusion_policy("DDIM")
     seen = []
     vsl.attach(policy, lambda a: (seen.append(a.detach()), reach(a))[1], preset("base"),
@@ -159,7 +159,7 @@ def test_without_a_postprocessor_the_reward_sees_the_policys_own_units():
         vsl.attach(diffusion_policy("DDIM")[0], reach, preset("base"), postprocessor=object())
 
 
-def test_the_view_drives_steer_directly_like_generate_actions():
+def test_diffusion_the_view_drives_steer_directly_like_generate_actions():
     from vls.steering import steer
 
     policy, pre, _ = diffusion_policy("DDPM")

@@ -33,7 +33,7 @@ def rollout(policy, pre, post, steps=9, seed=3):
                         for k in range(steps)])
 
 
-def test_guidance_off_one_particle_is_lerobots_select_action(smolvla):
+def test_smolvla_guidance_off_one_particle_is_lerobots_select_action(smolvla):
     policy, pre, post = smolvla
     expected = rollout(policy, pre, post)  # 9 actions: 3 chunks of 4
     steering = vsl.attach(policy, reach, preset("base"), postprocessor=post)
@@ -43,7 +43,7 @@ def test_guidance_off_one_particle_is_lerobots_select_action(smolvla):
     assert torch.equal(got, expected)
 
 
-def test_the_view_follows_lerobots_flow_convention(smolvla):
+def test_smolvla_the_view_follows_lerobots_flow_convention(smolvla):
     policy, _, _ = smolvla
     view = vlr.make_view(policy)
     assert isinstance(view, DenoisingPolicy) and view.time_convention == "flow-pi0"
@@ -52,7 +52,7 @@ def test_the_view_follows_lerobots_flow_convention(smolvla):
     assert view.units(None).to_real(torch.zeros(2, 8, 8)).shape == (2, 8, 3)  # padding removed
 
 
-def test_the_prefix_is_computed_once_and_shared_by_the_particles(smolvla):
+def test_smolvla_the_prefix_is_computed_once_and_shared_by_the_particles(smolvla):
     policy, pre, post = smolvla
     model = policy.model
     prefixes, calls = [], []
@@ -64,7 +64,7 @@ def test_the_prefix_is_computed_once_and_shared_by_the_particles(smolvla):
     def denoise_step(**k):
         calls.append((k["x_t"].shape[0], k["prefix_pad_masks"].shape[0],
                       k["prefix_pad_masks"].stride(0),
-                      k["past_key_values"][0]["key_states"].stride(0)))
+                      k["past_key_values"].layers[0].keys.shape[0]))
         return type(model).denoise_step(model, **k)
 
     model.embed_prefix, model.denoise_step = embed_prefix, denoise_step
@@ -78,14 +78,15 @@ def test_the_prefix_is_computed_once_and_shared_by_the_particles(smolvla):
         del model.embed_prefix, model.denoise_step
     assert len(prefixes) == 1  # one VLM prefix pass for 8 particles x 10 denoiser calls
     assert len(calls) == steering.last_results[0].denoiser_calls == 10
-    assert all(c == (8, 8, 0, 0) for c in calls)  # batch-1 prefix and KV cache as views
+    # the batch-1 prefix masks as views; transformers' KV cache repeated over the 8 particles
+    assert all(c == (8, 8, 0, 8) for c in calls)
 
 
 def mean_final_reward(policy, pre, post, config, eta=0.0):
     return helpers.mean_final_reward(policy, pre, post, config, reach, smolvla_observation, eta=eta)
 
 
-def test_guidance_raises_the_reward(smolvla):
+def test_smolvla_guidance_raises_the_reward(smolvla):
     policy, pre, post = smolvla
     off = preset("base", particles=8)
     r_off = mean_final_reward(policy, pre, post, off)
@@ -93,7 +94,7 @@ def test_guidance_raises_the_reward(smolvla):
     assert r_on > r_off + 0.05, (r_off, r_on)
 
 
-def test_fk_resamples_with_the_stochastic_variant(smolvla):
+def test_smolvla_fk_resamples_with_the_stochastic_variant(smolvla):
     policy, pre, post = smolvla
     cfg = preset("base", particles=16, fk=True, fk_lambda=20.0)
     with pytest.raises(Exception, match="stochastic sampler"):  # LeRobot's Euler ODE
@@ -109,7 +110,7 @@ def test_fk_resamples_with_the_stochastic_variant(smolvla):
     assert r_fk > mean_final_reward(policy, pre, post, cfg.replace(fk=False), eta=0.7) + 0.05
 
 
-def test_a_batch_of_observations_gets_one_steering_each(smolvla):
+def test_smolvla_a_batch_of_observations_gets_one_steering_each(smolvla):
     policy, pre, post = smolvla
     steering = vsl.attach(policy, reach, preset("vls", particles=4, fk=False),
                           postprocessor=post)
@@ -120,7 +121,7 @@ def test_a_batch_of_observations_gets_one_steering_each(smolvla):
     steering.detach()
 
 
-def test_detach_restores_the_policy_exactly(smolvla):
+def test_smolvla_detach_restores_the_policy_exactly(smolvla):
     policy, pre, post = smolvla
     model = policy.model
     attrs = dict(model.__dict__)
@@ -134,7 +135,7 @@ def test_detach_restores_the_policy_exactly(smolvla):
     assert not torch.equal(steered, before)
 
 
-def test_noise_is_refused(smolvla):
+def test_smolvla_noise_is_refused(smolvla):
     policy, pre, post = smolvla
     steering = vsl.attach(policy, reach, preset("base"), postprocessor=post)
     policy.reset()

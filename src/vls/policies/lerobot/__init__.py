@@ -1,9 +1,8 @@
 """Steer LeRobot policies in place: DiffusionPolicy (DDPM / DDIM), SmolVLA, PI0, PI05.
 
-Supported lerobot versions: >= 0.4.4, < 0.7, checked when this package is imported (an
-unsupported or missing lerobot raises `LeRobotUnavailable`, an ImportError). Run in CI: 0.4.4 on
-Python 3.11 with torch 2.13 / transformers 5, DiffusionPolicy and SmolVLA. See `_compat` for what
-is and is not tested, and for the two import frictions handled there.
+Supported lerobot versions: >= 0.7.1, < 0.8, checked when this package is imported (an
+unsupported or missing lerobot raises `LeRobotUnavailable`, an ImportError). Run in CI: 0.7.1 on
+Python 3.12 with its own torch 2.14 / transformers 5.22: DiffusionPolicy, SmolVLA, PI0 and PI05.
 
     from vls.steering.lerobot import attach
     steering = attach(policy, reward, preset("vls", particles=8), postprocessor=post)

@@ -15,15 +15,14 @@ The view reproduces that loop bit for bit (the same float arithmetic for t and d
 obtained from LeRobot's own `sample_actions`, run once with `sample_noise` returning zeros (no RNG
 drawn) and `denoise_step` replaced, for that call only, by a stub that records its keyword
 arguments and stops the loop. Those arguments (other than `x_t` and `timestep`) are the condition:
-the prefix's pad masks and KV cache (and PI0's state), computed once per chunk and shared by all
-particles as expanded views, so each denoiser call runs only the action expert.
+the prefix's pad masks (and PI0's state), computed once per chunk and shared by all particles as
+expanded views, and its KV cache (a transformers `Cache`), repeated over the particles, so each
+denoiser call runs only the action expert.
 
 `eta` > 0 selects `vls.policies.flow`'s stochastic variant (needed by FK resampling); at eta = 0 the
 step is LeRobot's Euler update.
 
-Tested: SmolVLA on lerobot 0.4.4. PI0 / PI05 use the same hook (their `denoise_step` is called by
-keyword in 0.4.4 .. 0.6.1) but need lerobot's transformers fork in 0.4.x and Python 3.12 from
-0.5 on, so they are not run here.
+Tested on lerobot 0.7.1: SmolVLA, PI0 and PI05 (their `denoise_step` is called by keyword).
 """
 
 from __future__ import annotations

@@ -1,0 +1,85 @@
+"""LeRobot PI0 and PI05 (toy sizes, built offline: helpers.pi_policy) steered in place."""
+
+import pytest
+import torch
+
+from tests.policies.lerobot import helpers
+from tests.policies.lerobot.helpers import pi_policy, smolvla_observation, tiny_vlm, vlr, vsl
+from vls.policies.base import DenoisingPolicy
+from vls.steering import preset
+
+TARGET = torch.tensor([1.0, 0.75, 6.0])  # real units: the stats' mean is [0, 0.5, 5.5]
+
+
+def reach(actions):
+    """exp(-mean squared distance to TARGET / 4) over the chunk, [B]: in (0, 1]."""
+    return torch.exp(-(actions - TARGET).pow(2).sum(-1).mean(-1) / 4.0)
+
+
+@pytest.fixture(scope="module")
+def tokenizer_dir(tmp_path_factory):
+    return tiny_vlm(tmp_path_factory.mktemp("tokenizer"))
+
+
+@pytest.fixture(scope="module")
+def pi0(tokenizer_dir):
+    return pi_policy("pi0", tokenizer_dir)
+
+
+@pytest.fixture(scope="module")
+def pi05(tokenizer_dir):
+    return pi_policy("pi05", tokenizer_dir)
+
+
+def rollout(policy, pre, post, steps=9, seed=3):
+    policy.reset()
+    torch.manual_seed(seed)
+    return torch.stack([post(policy.select_action(pre(smolvla_observation(k))))
+                        for k in range(steps)])
+
+
+def guidance_off_is_select_action(policy, pre, post):
+    expected = rollout(policy, pre, post)  # 9 actions: 3 chunks of 4
+    steering = vsl.attach(policy, reach, preset("base"), postprocessor=post)
+    got = rollout(policy, pre, post)
+    steering.detach()
+    assert steering.chunks == 3
+    assert torch.equal(got, expected)
+    assert torch.equal(rollout(policy, pre, post), expected)  # detached: LeRobot's own again
+
+
+def guidance_raises_the_reward(policy, pre, post):
+    def mean(config):
+        return helpers.mean_final_reward(policy, pre, post, config, reach, smolvla_observation,
+                                         eta=0.5)
+
+    off, on = mean(preset("base", particles=8)), mean(preset("vls", particles=8))
+    assert on > off + 0.1, (off, on)
+
+
+def test_pi0_guidance_off_one_particle_is_lerobots_select_action(pi0):
+    guidance_off_is_select_action(*pi0)
+
+
+def test_pi0_guidance_raises_the_reward(pi0):
+    guidance_raises_the_reward(*pi0)
+
+
+def test_pi0_the_view_follows_lerobots_flow_convention(pi0):
+    view = vlr.make_view(pi0[0])
+    assert isinstance(view, DenoisingPolicy) and view.time_convention == "flow-pi0"
+    assert (view.horizon, view.action_dim, view.num_steps) == (8, 8, 5)
+
+
+def test_pi05_guidance_off_one_particle_is_lerobots_select_action(pi05):
+    guidance_off_is_select_action(*pi05)
+
+
+def test_pi05_guidance_raises_the_reward(pi05):
+    guidance_raises_the_reward(*pi05)
+
+
+def test_pi05_the_view_follows_lerobots_flow_convention(pi05):
+    view = vlr.make_view(pi05[0])
+    assert isinstance(view, DenoisingPolicy) and view.time_convention == "flow-pi0"
+    assert (view.horizon, view.action_dim, view.num_steps) == (8, 8, 5)
