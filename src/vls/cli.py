@@ -178,11 +178,21 @@ def _collect(args: argparse.Namespace) -> int:
     if selected is None:
         return 2
     suite, names = selected
+    lerobot = args.format == "lerobot"  # HDF5 first (resumable), then LeRobot's own writer
+    hdf5 = f"{args.out}/hdf5" if lerobot else args.out
     try:
+        if lerobot:
+            from vls.envs.lerobot_export import check_lerobot
+
+            check_lerobot()  # before recording anything: is LeRobot there?
         summary = collect(partial(suite.make_env, ood=args.ood), names, args.episodes,
-                          args.seed, args.out, args.suite, args.ood, noise=args.noise,
+                          args.seed, hdf5, args.suite, args.ood, noise=args.noise,
                           render=args.render, progress=not args.json and sys.stderr.isatty(),
                           hold=args.hold, workers=args.workers)
+        if lerobot:
+            from vls.envs.lerobot_export import export
+
+            summary["lerobot"] = export(hdf5, args.out, args.suite, names)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -191,7 +201,11 @@ def _collect(args: argparse.Namespace) -> int:
     else:
         for name, row in summary["tasks"].items():
             print(f"{name:20s} {row['success']}/{row['episodes']} successful -> "
-                  f"{args.out}/{name}.hdf5")
+                  f"{hdf5}/{name}.hdf5")
+        if lerobot:
+            d = summary["lerobot"]
+            print(f"LeRobotDataset {d['repo_id']} at {d['dataset']}: {d['episodes']} episodes, "
+                  f"{d['frames']} frames at {d['fps']} fps")
     return 0
 
 
@@ -271,6 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="keep recording the expert this many steps after success (default 0)")
     col.add_argument("--workers", type=_positive, default=1,
                      help="processes collecting episodes in parallel (default 1)")
+    col.add_argument("--format", choices=("hdf5", "lerobot"), default="hdf5",
+                     help="hdf5: one <task>.hdf5 per task in OUT; lerobot: also a LeRobotDataset "
+                          "rooted at OUT (lerobot 0.7, .venv-lerobot), the HDF5 files in OUT/hdf5")
     col.add_argument("--json", action="store_true")
     col.set_defaults(func=_collect)
 

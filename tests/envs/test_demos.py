@@ -133,3 +133,17 @@ def test_workers_record_the_same_episodes(tmp_path):
         a, b = (load_demos(tmp_path / d / f"{task}.hdf5")[1] for d in "ab")
         assert [e.seed for e in b] == [0, 1]
         assert all(np.array_equal(x.actions, y.actions) for x, y in zip(a, b, strict=True))
+
+
+def test_collect_format_lerobot_without_lerobot_is_a_clear_error(tmp_path, capsys):
+    import importlib.util
+
+    from vls.cli import main
+
+    if importlib.util.find_spec("lerobot") is not None:
+        pytest.skip("lerobot is installed here (tests/policies/lerobot/test_dataset.py)")
+    rc = main(["collect", "--suite", "tabletop", "--tasks", "press-button", "--episodes", "1",
+               "--format", "lerobot", "--out", str(tmp_path / "ds")])
+    assert rc == 1
+    assert "--format lerobot needs LeRobot" in capsys.readouterr().err
+    assert not (tmp_path / "ds").exists()  # refused before recording anything
