@@ -167,9 +167,11 @@ def test_finger_signal_grasps_and_drops(ckpt):
     c.state = state.copy()  # fingers shut to nothing: an empty hand
     c.executed = [np.array([0, 0, 0, -1.0])] + [close] * settle
     assert c._execution_events(pts.positions(), near) == [] and c.held is None
+    assert c.closes_judged == 1  # judged, and not a grasp
     c.state[:2] = (0.011, -0.011)  # 2.2 cm apart: holding
     c.executed = [np.array([0, 0, 0, -1.0])] + [close] * settle
     assert c._execution_events(pts.positions(), near) == [Event.CLOSED] and c.held == 0
+    assert c.closes_judged == 2
     c.executed = [close]
     assert c._execution_events(pts.positions(), near) == []  # still held
     c.state[:2] = (0.001, -0.001)  # slipped out: the fingers closed on nothing
@@ -193,6 +195,7 @@ def test_libero_methods_read_the_fingers():
     assert m.controller.finger_gap == (7, 8) and m.controller.grasp_distance == 0.09
     # LIBERO's dev-tuned guidance (vls.envs.suites): a lower ceiling, per-dimension gradients
     assert m.controller.lambda_max == 8.0 and m.steering.grad_norm == "unit-dim"
+    assert m.controller.hold_gap == 0.0035  # a rim can hold the fingers only 4 mm apart
     assert for_suite(get_method("no-prior"), "libero-spatial").steering.grad_norm == "unit-dim"
     assert for_suite(get_method("vls"), "tabletop") == get_method("vls")
 

@@ -112,6 +112,7 @@ class VLSController(PolicyRunner):
         self.executed: list[np.ndarray] = []
         self.grip_closed, self.held = False, None
         self.closed_steps, self.close_pending = 0, False  # the current close, not yet judged
+        self.closes_judged = 0  # closes held grasp_settle steps and judged (grasp or not)
         self.strength = AdaptiveStrength(self.config.lambda_max, self.config.adaptive,
                                          self.config.base_floor)
         self.trigger = self._trigger()
@@ -206,6 +207,7 @@ class VLSController(PolicyRunner):
         holding = self._fingers_blocked()
         if self.close_pending and self.closed_steps >= self.config.grasp_settle:
             self.close_pending = False
+            self.closes_judged += 1
             near = int(dist.argmin()) if len(dist) else None
             if near is not None and float(dist[near]) <= self.config.grasp_distance \
                     and holding is not False:

@@ -31,6 +31,7 @@ class Suite:
     finger_gap: tuple[int, int] | None = None
     grasp_distance: float | None = None
     drop_distance: float | None = None
+    hold_gap: float | None = None
     # the guidance strength's ceiling (ControllerConfig.lambda_max; None: the default, 20)
     lambda_max: float | None = None
     # the steering's gradient normalisation (SteeringConfig.grad_norm; None: the preset's)
@@ -66,7 +67,10 @@ def get_suite(name: str) -> Suite:
         # (least squares on 12 expert episodes of 60 steps over spatial, object and goal,
         # per episode 0.20-0.24, R^2 0.87: vls.envs.libero.calibration, 2026-12-15)
         # the Panda's finger joints are state[7:9]; it takes a bowl by the rim, its tcp 4.4-6.8
-        # cm from the bowl's centre at the close (40 expert grasps, 2026-12-15).
+        # cm from the bowl's centre at the close (40 expert grasps, 2026-12-15). Fingers held
+        # apart by something: at least 3.7 mm at the judged close in 723 demonstrated grasps,
+        # an empty close at most 3.1 mm (benchmarks/gripper_events.py, 2026-12-15): hold_gap
+        # 3.5 mm (the controller's default, 8 mm, missed 27 % of the spatial grasps).
         # Steering, tuned on dev seeds 1020-1021 (traces, 2026-12-15; BENCHMARKS.md): at the
         # default lambda_max 20 (first chunk 10) the guided x0 overshoots, the hand rises 7-21 cm
         # over a rim the unguided policy reaches, and the reward falls (0.60 -> 0.29 at lambda 40);
@@ -75,7 +79,7 @@ def get_suite(name: str) -> Suite:
         # action dimension's gradient to unit RMS (zero stays zero), and the first grasps came.
         return Suite(name, suite_tasks(name), LIBERO_OOD, partial(_libero_env, name),
                      step_m=0.05, eef_gain=0.22, finger_gap=(7, 8), grasp_distance=0.09,
-                     drop_distance=0.14, lambda_max=8.0, grad_norm="unit-dim")
+                     drop_distance=0.14, hold_gap=0.0035, lambda_max=8.0, grad_norm="unit-dim")
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
 
 
