@@ -117,3 +117,16 @@ def test_every_primitive_is_batched_bounded_and_differentiable():
     for r in (P.gripper_closed_at_end(grip), P.gripper_open_at_end(grip),
               P.gripper_held_closed(grip), P.gripper_closes_at(path, grip, p)):
         assert r.shape == (5,) and ((r >= 0) & (r <= 1)).all()
+
+
+def test_a_wide_objects_grasp_is_on_its_rim_not_its_middle():
+    bowl = torch.tensor([0.0, 0.0, 0.0])
+    to_middle = line([0.0, 0.0, 0.10], [0.0, 0.0, 0.0], n=9)
+    to_rim = line([0.0, 0.045, 0.10], [0.0, 0.045, 0.0], n=9)
+    ring = {"radius": 0.06, "inner": 0.036}
+    reward = lambda path, **k: P.approach_from_above(path, bowl, scale=0.02, **k).item()  # noqa
+    assert reward(to_middle, radius=0.06) == pytest.approx(reward(to_rim, radius=0.06), abs=0.02)
+    assert reward(to_rim, **ring) > 0.9 and reward(to_middle, **ring) < 0.6 * reward(to_rim, **ring)
+    shut = lambda path: P.gripper_shuts_there(path, -torch.ones(1, 8), bowl, **ring).item()  # noqa
+    assert shut(to_rim) < 0.8  # open at the rim: judged
+    assert shut(to_middle) > 0.99  # in the middle: not where a close holds anything

@@ -43,6 +43,7 @@ STOP = {"the", "a", "an", "it", "that", "this", "one", "of", "to", "please", "ob
 # grasp stage accepts the hand anywhere within this horizontal radius (metres, about the
 # object's own: a kitchen bowl is 12-15 cm across, a plate 20) of the object's centre keypoint
 WIDE = {"bowl": 0.06, "plate": 0.09}
+RIM_INNER = 0.6  # a wide object's rim: from 0.6 of its radius out
 
 
 class CompileError(RewardProgramError):
@@ -206,13 +207,15 @@ def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[flo
 def _grasp(obj: str, radius: float = 0.0) -> _Stage:
     """Down onto `obj` from above with the fingers open until they are around it; the policy
     closes them (the stage ends with the close). `radius`: a wide object's (`WIDE`) hand may end
-    anywhere within it, horizontally."""
+    anywhere on its rim: horizontally between RIM_INNER * radius and radius from its centre
+    (its middle holds nothing between the fingers)."""
     if radius > 0:  # ... and shuts there: at a rim the policy's own close may not come
+        inner = RIM_INNER * radius
         return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
-                               f"scale=0.02, radius={radius:.3f}), gripper_open_until_near("
-                               f"traj, grip, {obj}, radius={radius + 0.02:.3f}), "
-                               f"gripper_shuts_there(traj, grip, {obj}, radius={radius:.3f}))",
-                      "close")
+                               f"scale=0.02, radius={radius:.3f}, inner={inner:.3f}), "
+                               f"gripper_open_until_near(traj, grip, {obj}, "
+                               f"radius={radius + 0.02:.3f}), gripper_shuts_there(traj, grip, "
+                               f"{obj}, radius={radius:.3f}, inner={inner:.3f}))", "close")
     return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
                            f"scale=0.02), gripper_open_until_near(traj, grip, {obj}))", "close")
 

@@ -68,19 +68,25 @@ def above_plane(path: Tensor, z: float | Tensor, margin: float = 0.01) -> Tensor
     return torch.sigmoid((low - z) / margin)
 
 
+def _ring(flat: Tensor, inner: float, radius: float) -> Tensor:
+    """How far a horizontal distance `flat` lies outside the ring inner <= flat <= radius."""
+    return torch.relu(flat - radius) + torch.relu(inner - flat)
+
+
 def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
-                        scale: float = 0.05, radius: float = 0.0) -> Tensor:
+                        scale: float = 0.05, radius: float = 0.0, inner: float = 0.0) -> Tensor:
     """End at p, arriving from above: the path's last half keeps within the cylinder over p
     and does not dip below p's height before the end. `radius` (metres): anywhere within that
     horizontal distance of p counts as p (a wide object, a bowl, is taken by its rim, wherever
-    the policy's own grasp puts the hand); 0 = p itself."""
+    the policy's own grasp puts the hand); 0 = p itself. `inner` (metres, < radius): the end
+    must also be at least that far out (a rim, not the middle, where the fingers hold nothing)."""
     k = path.shape[1] // 2
     tail = path[:, k:]
     lateral = torch.relu(torch.linalg.vector_norm(tail[..., :2] - p[:2], dim=-1) - radius
                          ).mean(dim=1)
     if radius > 0:
         off = path[:, -1] - p
-        flat = torch.relu(torch.linalg.vector_norm(off[:, :2], dim=-1) - radius)
+        flat = _ring(torch.linalg.vector_norm(off[:, :2], dim=-1), inner, radius)
         end = closeness(torch.sqrt(flat ** 2 + off[:, 2] ** 2 + 1e-12), scale)
     else:
         end = reach(path, p, scale)
@@ -142,9 +148,11 @@ def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float
 
 
 def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.06,
-                        height: float = 0.02, margin: float = 0.005) -> Tensor:
+                        height: float = 0.02, margin: float = 0.005, inner: float = 0.0
+                        ) -> Tensor:
     """Where the hand is at p, the gripper shuts: every action that starts (at path[:, t])
-    within `radius` metres of p horizontally and `height` of its height is asked to close;
+    within `radius` metres of p horizontally (and at least `inner` out: a rim) and `height` of
+    its height is asked to close;
     a path that is never there is not judged. In [0.5, 1]: the share of those actions left open
     halves the score at most (an open hand at p grasps nothing; closing on the way is left to
     `gripper_open_until_near`). Judged at every step, not at the chunk's end: only the first
@@ -152,8 +160,8 @@ def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0
     would be put off chunk after chunk."""
     start = path[:, :-1] - p  # [B, T, 3]
     flat = torch.linalg.vector_norm(start[..., :2], dim=-1)
-    there = torch.sigmoid((radius - flat) / margin) * torch.sigmoid(
-        (height - start[..., 2].abs()) / margin)  # [B, T]
+    there = torch.sigmoid((radius - flat) / margin) * torch.sigmoid((flat - inner) / margin) \
+        * torch.sigmoid((height - start[..., 2].abs()) / margin)  # [B, T]
     # how open, linear in the command (-1 open .. +1 closed): a sigmoid would be flat at the
     # policy's -1, and its gradient, beside the path's, too small to ever start the close
     open_ = ((1.0 - grip) / 2.0).clamp(0.0, 1.0)  # [B, T]
