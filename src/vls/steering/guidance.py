@@ -11,7 +11,9 @@ chunks in the policy's normalised action units. Where the gradient g is taken:
 The policy then applies g in its own convention (`policy.guide`): eps - lambda sqrt(1 - abar) g
 for diffusion, v - lambda g for flow, both ascending R. Before that, g is made safe per particle:
 non-finite entries zero that particle's gradient (counted), then its RMS over T x D elements is
-clipped to `grad_clip` ("clip"), scaled to 1 ("unit"), or left ("none").
+clipped to `grad_clip` ("clip"), scaled to 1 ("unit"), or left ("none"); "unit-dim" scales each
+action dimension's RMS over the T steps to 1 on its own (a dimension with zero gradient stays
+zero), so that a small channel (the gripper) keeps its share beside the path's.
 """
 
 from __future__ import annotations
