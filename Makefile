@@ -7,7 +7,8 @@ STAMP   = $(VENV)/.installed
 # release) needs Python >= 3.12 and numpy 2, and brings its own torch (2.14, from PyPI a CUDA
 # build: about 5.8 GB in the venv, 75 s to install on these machines). It is installed first, the
 # ordinary way, and vls after it: vls's torch range then keeps LeRobot's torch. The `sim` extra
-# runs `vls eval --policy lerobot:PATH` on the tabletop (tests/policies/lerobot/test_eval.py).
+# runs `vls eval --policy lerobot:PATH` on the tabletop (tests/policies/lerobot/test_eval.py), and
+# `grounding` its steered methods from the RGB-D views (`--keypoints grounding`).
 LR_VENV ?= .venv-lerobot
 LR_STAMP = $(LR_VENV)/.installed
 LR_PYTHON ?= $(shell for p in python3.12 $$(ls -d $$HOME/.pyenv/versions/3.12*/bin/python3.12 \
@@ -31,7 +32,7 @@ $(LR_STAMP): pyproject.toml
 	rm -rf $(LR_VENV)
 	$(LR_PYTHON) -m venv $(LR_VENV)
 	$(LR_VENV)/bin/python -m pip install --quiet 'lerobot[diffusion,smolvla,pi,dataset,training]==0.7.1'
-	$(LR_VENV)/bin/python -m pip install --quiet -e '.[lerobot,sim]'
+	$(LR_VENV)/bin/python -m pip install --quiet -e '.[lerobot,sim,grounding]'
 	touch $(LR_STAMP)
 
 lerobot: $(LR_STAMP)

@@ -215,3 +215,17 @@ def test_a_scheduler_vls_cannot_build_is_refused(tmp_path):
     cfg_file.write_text(json.dumps(cfg))
     with pytest.raises(LeRobotPolicyError, match="betas"):
         load_lerobot(f"lerobot:{directory}", "tabletop")
+
+
+def test_vls_eval_steers_a_lerobot_policy_from_grounded_keypoints(tmp_path, capsys):
+    # the protocol's default for tables: keypoints from the RGB-D views (the grounding extra)
+    directory = save_policy(tmp_path / "policy")
+    out = tmp_path / "run"
+    rc = vls_eval("--suite", "tabletop", "--tasks", TASK, "--policy", f"lerobot:{directory}",
+                  "--methods", "vls", "--episodes", "1", "--max-steps", "16",
+                  "--keypoints", "grounding", "--out", str(out), "--json")
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    (record,) = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert record["keypoint_source"] == "grounding" and len(record["grounding_ms"]) >= 2
+    assert record["program_error"] is None and record["reward_failures"] == 0
