@@ -34,5 +34,6 @@ $BIN/vls eval --suite tabletop --tasks all --ood none --methods base --episodes 
 $BIN/vls eval --suite tabletop --tasks all --ood position --methods base,no-prior,vls \
   --episodes "$EPISODES" --seed 2000 --policy "$POLICY" --workers "$WORKERS" \
   --keypoints grounding --out "$WORK/eval-position" --json > "$WORK/eval-position.json"
-$BIN/vls report "$WORK/eval-none"
-$BIN/vls report "$WORK/eval-position"
+# the report (figures: the plot extra) from the main venv, `make demo` / `make test` build it
+.venv/bin/vls report "$WORK/eval-none"
+.venv/bin/vls report "$WORK/eval-position"
