@@ -21,12 +21,19 @@ except ImportError as e:
 
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-__all__ = ["ACTION_STATS", "diffusion_policy", "mean_final_reward", "smolvla_policy", "tiny_vlm",
-           "vlr", "vsl"]
+__all__ = ["ACTION_STATS", "TARGET", "diffusion_policy", "mean_final_reward", "reach",
+           "smolvla_policy", "tiny_vlm", "vlr", "vsl"]
 
 # real action units far from the normalised [-1, 1]: the reward tests see the difference
 ACTION_STATS = {"min": torch.tensor([-2.0, 0.0, 5.0]), "max": torch.tensor([2.0, 1.0, 6.0]),
                 "mean": torch.tensor([0.0, 0.5, 5.5]), "std": torch.tensor([1.0, 0.25, 0.5])}
+TARGET = torch.tensor([1.0, 0.75, 6.0])  # real units: the stats' mean is [0, 0.5, 5.5]
+
+
+def reach(actions):
+    """The flow policies' test reward: exp(-mean squared distance to TARGET / 4) over the chunk,
+    [B]: in (0, 1]."""
+    return torch.exp(-(actions - TARGET).pow(2).sum(-1).mean(-1) / 4.0)
 
 
 def diffusion_policy(scheduler: str = "DDIM", steps: int = 8, seed: int = 0):

@@ -4,16 +4,16 @@ import pytest
 import torch
 
 from tests.policies.lerobot import helpers
-from tests.policies.lerobot.helpers import pi_policy, smolvla_observation, tiny_vlm, vlr, vsl
+from tests.policies.lerobot.helpers import (
+    pi_policy,
+    reach,
+    smolvla_observation,
+    tiny_vlm,
+    vlr,
+    vsl,
+)
 from vls.policies.base import DenoisingPolicy
 from vls.steering import preset
-
-TARGET = torch.tensor([1.0, 0.75, 6.0])  # real units: the stats' mean is [0, 0.5, 5.5]
-
-
-def reach(actions):
-    """exp(-mean squared distance to TARGET / 4) over the chunk, [B]: in (0, 1]."""
-    return torch.exp(-(actions - TARGET).pow(2).sum(-1).mean(-1) / 4.0)
 
 
 @pytest.fixture(scope="module")
@@ -65,10 +65,14 @@ def test_pi0_guidance_raises_the_reward(pi0):
     guidance_raises_the_reward(*pi0)
 
 
-def test_pi0_the_view_follows_lerobots_flow_convention(pi0):
-    view = vlr.make_view(pi0[0])
+def the_view_follows_lerobots_flow_convention(policy):
+    view = vlr.make_view(policy)
     assert isinstance(view, DenoisingPolicy) and view.time_convention == "flow-pi0"
     assert (view.horizon, view.action_dim, view.num_steps) == (8, 8, 5)
+
+
+def test_pi0_the_view_follows_lerobots_flow_convention(pi0):
+    the_view_follows_lerobots_flow_convention(pi0[0])
 
 
 def test_pi05_guidance_off_one_particle_is_lerobots_select_action(pi05):
@@ -80,6 +84,4 @@ def test_pi05_guidance_raises_the_reward(pi05):
 
 
 def test_pi05_the_view_follows_lerobots_flow_convention(pi05):
-    view = vlr.make_view(pi05[0])
-    assert isinstance(view, DenoisingPolicy) and view.time_convention == "flow-pi0"
-    assert (view.horizon, view.action_dim, view.num_steps) == (8, 8, 5)
+    the_view_follows_lerobots_flow_convention(pi05[0])

@@ -4,16 +4,16 @@ import pytest
 import torch
 
 from tests.policies.lerobot import helpers
-from tests.policies.lerobot.helpers import smolvla_observation, smolvla_policy, tiny_vlm, vlr, vsl
+from tests.policies.lerobot.helpers import (
+    reach,
+    smolvla_observation,
+    smolvla_policy,
+    tiny_vlm,
+    vlr,
+    vsl,
+)
 from vls.policies.base import DenoisingPolicy, PolicyError
 from vls.steering import preset
-
-TARGET = torch.tensor([1.0, 0.75, 6.0])  # real units: the stats' mean is [0, 0.5, 5.5]
-
-
-def reach(actions):
-    """exp(-mean squared distance to TARGET / 4) over the chunk, [B]: in (0, 1]."""
-    return torch.exp(-(actions - TARGET).pow(2).sum(-1).mean(-1) / 4.0)
 
 
 @pytest.fixture(scope="module")
