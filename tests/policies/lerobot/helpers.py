@@ -21,8 +21,18 @@ except ImportError as e:
 
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-__all__ = ["ACTION_STATS", "TARGET", "diffusion_policy", "mean_final_reward", "reach",
-           "smolvla_policy", "tiny_vlm", "vlr", "vsl"]
+__all__ = [
+    "ACTION_STATS",
+    "TARGET",
+    "diffusion_policy",
+    "flow_rollout",
+    "mean_final_reward",
+    "reach",
+    "smolvla_policy",
+    "tiny_vlm",
+    "vlr",
+    "vsl",
+]
 
 # real action units far from the normalised [-1, 1]: the reward tests see the difference
 ACTION_STATS = {"min": torch.tensor([-2.0, 0.0, 5.0]), "max": torch.tensor([2.0, 1.0, 6.0]),
@@ -129,6 +139,15 @@ def smolvla_observation(seed: int, batch: int = 1) -> dict:
     return {"observation.state": torch.randn(batch, 4, generator=g),
             "observation.images.top": torch.rand(batch, 3, 32, 32, generator=g),
             "task": ["pick up the red cube"] * batch}
+
+
+def flow_rollout(policy, pre, post, steps=9, seed=3):
+    """`steps` actions of a flow policy (SmolVLA, PI0, PI05) through LeRobot's `select_action`
+    and its processors, after `reset()` and `torch.manual_seed(seed)`: `[steps, 1, A]`."""
+    policy.reset()
+    torch.manual_seed(seed)
+    return torch.stack([post(policy.select_action(pre(smolvla_observation(k))))
+                        for k in range(steps)])
 
 
 def mean_final_reward(policy, pre, post, config, reward, observation, seeds=range(3), eta=0.0):

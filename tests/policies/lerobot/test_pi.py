@@ -31,11 +31,7 @@ def pi05(tokenizer_dir):
     return pi_policy("pi05", tokenizer_dir)
 
 
-def rollout(policy, pre, post, steps=9, seed=3):
-    policy.reset()
-    torch.manual_seed(seed)
-    return torch.stack([post(policy.select_action(pre(smolvla_observation(k))))
-                        for k in range(steps)])
+rollout = helpers.flow_rollout
 
 
 def guidance_off_is_select_action(policy, pre, post):

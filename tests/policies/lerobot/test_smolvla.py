@@ -26,11 +26,7 @@ def smolvla(vlm_dir):
     return smolvla_policy(vlm_dir)
 
 
-def rollout(policy, pre, post, steps=9, seed=3):
-    policy.reset()
-    torch.manual_seed(seed)
-    return torch.stack([post(policy.select_action(pre(smolvla_observation(k))))
-                        for k in range(steps)])
+rollout = helpers.flow_rollout
 
 
 def test_smolvla_guidance_off_one_particle_is_lerobots_select_action(smolvla):
