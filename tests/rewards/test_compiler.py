@@ -4,7 +4,7 @@ trajectories the right behaviour scoring higher than wrong ones."""
 import pytest
 import torch
 
-from vls.rewards.compiler import CompileError, compile_instruction
+from vls.rewards.compiler import BEHIND_M, DIAGONAL, HOVER_M, CompileError, compile_instruction
 from vls.rewards.program import Keypoint
 
 SCENE = [
@@ -32,7 +32,7 @@ CASES = {
     "pick up the cube nearest to the button": (["grasp", "lift"], 0),
     "push the red cube to the left": (["get behind", "push"], 0),
     "slide the blue block right": (["get behind", "push"], 1),
-    "nudge the pink cube forward": (["get behind", "push"], 2),
+    "shove the pink cube forward": (["get behind", "push"], 2),
     "push the blue cube towards the robot": (["get behind", "push"], 1),
     "push the red cube to the plate": (["grasp", "push"], 8),
     "slide the pink block onto the bowl": (["grasp", "push"], 9),
@@ -179,9 +179,10 @@ def test_part_pushes_follow_the_moving_handle():
         slide, 1, onward, grip, kp)
     lever = compile_instruction("move the switch down", SCENE)
     tip = SCENE[6].xyz
-    press = path_to((tip[0], tip[1] + 0.03, tip[2] - 0.06), start=above(tip, 0.045))
+    d = BEHIND_M * DIAGONAL  # down and towards the hinge at 45 degrees
+    press = path_to((tip[0], tip[1] + d, tip[2] - d), start=above(tip, HOVER_M))
     assert score_with(lever, 1, press, grip) > 0.9
-    sideways = path_to((tip[0] + 0.08, tip[1], tip[2] + 0.045), start=above(tip, 0.045))
+    sideways = path_to((tip[0] + 0.08, tip[1], tip[2] + HOVER_M), start=above(tip, HOVER_M))
     assert score_with(lever, 1, sideways, grip) < 0.2
 
 
@@ -244,3 +245,37 @@ def test_a_bowl_is_grasped_anywhere_on_its_rim_a_cube_at_its_centre():
     beside = score(cube, 0, down_to((red[0] + 0.045, red[1], red[2])))
     assert beside < 0.5 < score(cube, 0, down_to(red))  # 4.5 cm off a cube is a miss
     assert "radius" not in cube.stages[0].source
+
+
+# Words of the held-out phrasings (the tabletop `instruction` perturbation) that no training
+# template of any suite uses, and that the compiler may still know, each for a reason of its own
+GENERIC = {"a", "in", "into", "towards", "back",  # articles, prepositions, directions
+           "grab", "flip", "get",  # "grab" = pick up; "flip" a switch (CALVIN's); "get behind"
+           "sliding"}  # CALVIN's "sliding door"
+
+
+def test_the_compiler_knows_no_word_only_the_held_out_phrasings_use():
+    """The protocol (issue 20): the compiler is frozen against the benchmark. Every word of its
+    string literals (patterns, synonyms, stop words) that only the held-out phrasings use is a
+    phrasing taken from the test set ("yank", "hoist", "pane", "-wards", "one", "nudge")."""
+    import ast
+    import re
+    from pathlib import Path
+
+    import vls.rewards.compiler as compiler
+    from vls.envs.metaworld import TASKS as MW
+    from vls.envs.tabletop.tasks import TASKS
+
+    def words(texts):
+        return {w for t in texts for w in re.findall(r"[a-z]+", t.lower())}
+
+    train = words(p for t in [*TASKS.values(), *MW.values()] for p in t.instructions)
+    held_out_only = words(p for t in TASKS.values() for p in t.held_out) - train
+    tree = ast.parse(Path(compiler.__file__).read_text())
+    messages = {id(v) for n in ast.walk(tree) if isinstance(n, ast.JoinedStr) for v in n.values}
+    messages |= {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Expr)}  # docstrings
+    literals = [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
+                and isinstance(n.value, str) and id(n) not in messages]
+    known = {w for t in literals for w in re.findall(r"[a-z_]+", t.lower())}
+    assert {"yank", "hoist", "pane", "nudge"} <= held_out_only  # the check sees them
+    assert held_out_only & known <= GENERIC, sorted(held_out_only & known - GENERIC)

@@ -37,13 +37,20 @@ COLOURS = ("red", "blue", "pink", "green", "yellow", "orange", "purple", "black"
 SYNONYMS = {"block": "cube", "box": "cube", "brick": "cube", "puck": "puck", "light": "switch",
             "target": "goal",
             "toggle": "switch", "knob": "handle", "bin": "bowl", "container": "bowl",
-            "sliding": "window", "slider": "window"}
-STOP = {"the", "a", "an", "it", "that", "this", "one", "of", "to", "please", "object"}
+            "slider": "window"}
+STOP = {"the", "a", "an", "it", "that", "this", "of", "to", "please", "object"}
 # Objects wider than a hand's opening are taken by the rim or edge, not at their centre: the
 # grasp stage accepts the hand anywhere within this horizontal radius (metres, about the
 # object's own: a kitchen bowl is 12-15 cm across, a plate 20) of the object's centre keypoint
 WIDE = {"bowl": 0.06, "plate": 0.09}
 RIM_INNER = 0.6  # a wide object's rim: from 0.6 of its radius out
+# The offsets of the part programs, shared by every part and set from the hand's and the parts'
+# sizes as the views show them, not from any task's scripted expert (the protocol): the hand
+# hovers HOVER_M above what it goes for (the grasps' height), works a part from BEHIND_M beyond
+# its keypoint on the far side (about a fist's half width), and passes over a hanging part (a
+# lever whose hinge is above its tip; its arm is about 20 cm long in the views) HIGH_M above it
+HOVER_M, BEHIND_M, HIGH_M = 0.05, 0.05, 0.25
+DIAGONAL = 0.5 ** 0.5
 
 
 class CompileError(RewardProgramError):
@@ -226,16 +233,11 @@ def _grasp_radius(label: str) -> float:
 
 def _plan(text: str, scene: _Scene) -> list[_Stage]:
     t = " ".join(text.lower().replace(",", " ").split())
-    t = re.sub(r"\b(left|right|up|down)wards\b", r"\1", t)
-    t = re.sub(r"\b(?:sliding\s+)?pane\b", "window", t)
     if re.search(r"\bdrawer\b", t) and not re.search(r"\b(?:put|place|drop|stack)\b", t):
-        if re.search(r"\b(?:close|closed|shut|in|back)\b", t):
+        if re.search(r"\b(?:close|shut|in)\b", t):
             t = "close the drawer"
-        elif re.search(r"\b(?:open|out|pull|yank)\b", t):
+        elif re.search(r"\b(?:open|out|pull)\b", t):
             t = "open the drawer"
-    if re.search(r"\bbutton\b", t) and re.search(r"\b(?:press|push|hit|click|tap)\b", t) \
-            and not t.startswith(("press", "push", "hit", "click", "tap")):
-        t = "press the button"
     kp = "kp[{}]"
 
     m = re.match(r"(?:move|bring|take) the (?:gripper|hand|arm|end effector) to\s+(?P<obj>.+)", t)
@@ -258,7 +260,7 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
                 _Stage("place", f"reach(traj, {kp.format(g.id)} + {_vec((0, 0, 0.03))}, "
                                 "scale=0.03)", "open")]
 
-    m = re.match(r"(?:push|slide|shove|nudge|move)\s+(?P<obj>.+?)\s+(?:to the\s+|towards? the\s+)?"
+    m = re.match(r"(?:push|slide|shove|move)\s+(?P<obj>.+?)\s+(?:to the\s+|towards? the\s+)?"
                  r"(?P<dir>left|right|forward|backward|back|away|toward|towards)(?:\s.*)?$", t)
     if m and not re.search(r"\b(drawer|window|door|lever|switch)\b", m["obj"]):
         o = scene.resolve(m["obj"])
@@ -267,7 +269,7 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         return [_Stage("get behind", f"reach(traj, {behind}, scale=0.04)"),
                 _Stage("push", f"reach(traj, {kp.format(o.id)} + 0.10 * {_vec(d)}, scale=0.04)")]
 
-    m = re.match(r"(?:push|slide|shove|nudge)\s+(?P<obj>.+?)\s+(?:on)?to(?:wards?)?\s+"
+    m = re.match(r"(?:push|slide|shove)\s+(?P<obj>.+?)\s+(?:on)?to(?:wards?)?\s+"
                  r"(?P<tgt>.+)", t)
     if m and not re.search(r"\b(left|right|forward|backward|back|away)$", t):
         o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
@@ -287,21 +289,23 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
             raise CompileError(f"no {m['part']} in the scene; keypoints: {scene.labels()}")
         down = bool(re.search(r"\b(?:down|lower|off)\b", t))
         tip = kp.format(part.id)
-        if down:  # press the tip down from just above it, following it round towards the hinge
-            # (the tip keypoint moves with the lever: the target moves on every chunk)
+        if down:  # press the tip down from just above it, down and towards the hinge (behind
+            # it) at 45 degrees; the tip keypoint moves with the lever: the target moves on
+            # every chunk
             return [_Stage(f"over the {m['part']}",
-                           f"reach(traj, {tip} + {_vec((0, 0, 0.045))}, scale=0.04)"),
-                    _Stage("move down", f"reach(traj, {tip} + {_vec((0, 0.03, -0.06))})")]
+                           f"reach(traj, {tip} + {_vec((0, 0, HOVER_M))}, scale=0.04)"),
+                    _Stage("move down", f"reach(traj, {tip} + "
+                                        f"{_vec((0, BEHIND_M * DIAGONAL, -BEHIND_M * DIAGONAL))})")]
         # up: a hanging lever (hinge above and behind its tip) is swung up from its far side,
-        # reached from high over the hinge, towards the robot
+        # reached from high over it, then pushed up and towards the robot at 45 degrees
         return [_Stage(f"over the {m['part']}",
-                       f"reach(traj, {tip} + {_vec((0, 0.055, 0.30))}, scale=0.05)"),
+                       f"reach(traj, {tip} + {_vec((0, BEHIND_M, HIGH_M))}, scale=0.05)"),
                 _Stage(f"behind the {m['part']}",
-                       f"reach(traj, {tip} + {_vec((0, 0.045, 0.0))}, scale=0.03)"),
-                _Stage("move up", f"move_along(traj, {_vec((0, -0.894, 0.447))}, 0.08)")]
+                       f"reach(traj, {tip} + {_vec((0, BEHIND_M, 0.0))}, scale=0.03)"),
+                _Stage("move up", f"move_along(traj, {_vec((0, -DIAGONAL, DIAGONAL))}, 0.08)")]
 
-    m = re.match(r"(?:lift|raise|hoist|pick up|pick|grab|take|hold up)\s+(?P<obj>.+?)(?:\s+up)?"
-                 r"(?:\s+(?:off|from) the table|\s+into the air)?$", t)
+    m = re.match(r"(?:lift|raise|pick up|pick|grab|take|hold up)\s+(?P<obj>.+?)(?:\s+up)?"
+                 r"(?:\s+(?:off|from) the table)?$", t)
     if m:
         o = scene.resolve(m["obj"])
         return [_grasp(kp.format(o.id)),
@@ -334,7 +338,7 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
         return [_Stage("reach handle", f"reach(traj, {start}, scale=0.04)"),
                 _Stage(f"open {part}", f"move_along(traj, {_vec(d)}, 0.10)")]
 
-    m = re.match(r"(?:slide|move|push|pull|open|close|shift)\s+(?:the\s+)?"
+    m = re.match(r"(?:slide|move|push|pull|open|close)\s+(?:the\s+)?"
                  r"(?P<part>window|sliding door|door)\s+(?:to the\s+)?(?P<dir>left|right)", t)
     if m:
         part = "window" if m["part"] == "window" else "door"

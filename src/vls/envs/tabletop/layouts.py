@@ -8,7 +8,11 @@ cubes anywhere in x in [-0.2, 0.15], y in [0.50, 0.64] (at least 8 cm apart). Pe
   distractor   the three distractor objects (unseen colours and shapes) placed among the cubes
   appearance   cubes recoloured to unseen shades and the parts' materials recoloured
   instruction  a phrasing held out of the training templates, or (cube tasks, half the seeds)
-               the cube named by its place ("the leftmost cube") instead of its colour
+               the cube named by its place ("the leftmost cube") instead of its colour, on the
+               training layouts. The play policy takes no instruction, so this shifts neither
+               the scene nor the policy's input: it tests the reward writer's reading (the
+               offline compiler, frozen against these phrasings, covers 12 of the 32; a VLM)
+               and the grounding of names by place (BENCHMARKS.md, compiler coverage)
 Each layout is a seeded, reproducible function of (task, ood, seed).
 """
 
