@@ -68,6 +68,17 @@ def test_kill_and_resume_loses_and_repeats_nothing(tmp_path):
     assert len(harness.read_records(path)) == len(specs) and len(again) == len(specs)
 
 
+def test_a_grounded_run_keys_its_unsteered_episodes_as_they_are_recorded():
+    """`base` and `dynaguide` read no keypoints and record none: a `--keypoints grounding` run
+    (the default) must find them done on resume, not run them again and drop them."""
+    for method, reads in (("base", False), ("dynaguide", False), ("vls", True), ("itps", True)):
+        spec = EpisodeSpec("tabletop", "lift-red", "none", 3, method, POLICY,
+                           keypoints="grounding")
+        rec = {"method": method, "task": "lift-red", "ood": "none", "seed": 3,
+               "policy": POLICY, **({"keypoints": "grounding"} if reads else {})}
+        assert harness.record_key(rec) == spec.key()
+
+
 def test_process_pool_matches_in_process(tmp_path):
     specs = _specs(episodes=1)
     one = harness.evaluate(specs, tmp_path / "one", workers=1, progress=False)

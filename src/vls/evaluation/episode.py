@@ -14,8 +14,9 @@ why), "stage_decision_calls" and "stage_decision_fallbacks"; "reward_synthesis_c
 counts model requests (first + repairs; a cache or replay hit counts), with "offline" it is 1
 (the compiler). Offline records are unchanged.
 Keypoints come from the simulator state (`StateKeypoints`) or, with `keypoints="grounding"`,
-from the RGB-D views (`GroundedKeypoints`: re-grounded every chunk; the record then has
-"keypoints": "grounding" and "grounding_ms", per-chunk grounding time); reward programs from the
+from the RGB-D views (`GroundedKeypoints`: grounded at the start, tracked every chunk; the
+record then has "keypoints": "grounding" and "grounding_ms", per-chunk grounding time; `vls
+eval`'s default where the suite has grounding cameras); reward programs from the
 offline compiler or the model (`vls.vlm`). Every steered record says where its keypoints came
 from: "keypoint_source" "oracle" (simulator state; DynaGuide's scene-state embedding too) or
 "grounding". An instruction that yields no program is recorded
@@ -33,7 +34,7 @@ import torch
 from vls.control import VLSController
 from vls.envs.suites import get_suite
 from vls.evaluation.grounding import keypoint_source
-from vls.evaluation.methods import for_suite, get_method, unlearned_prior
+from vls.evaluation.methods import for_suite, get_method, reads_keypoints, unlearned_prior
 from vls.grounding.camera import GroundingError
 from vls.rewards.compiler import CompileError, compile_instruction
 from vls.rewards.decoding import DeltaEEF, Normalizer
@@ -59,7 +60,8 @@ class EpisodeSpec:
 
     def key(self) -> tuple:
         return (self.method, self.task, self.ood, self.seed, self.instruction or "",
-                self.policy, self.max_steps or 0, self.vlm, self.keypoints)
+                self.policy, self.max_steps or 0, self.vlm,
+                self.keypoints if reads_keypoints(self.method) else "state")
 
 
 def action_space(suite_name: str, ckpt: checkpoint.Checkpoint) -> DeltaEEF:

@@ -44,6 +44,7 @@ def read_records(path: str | Path) -> list[dict]:
 
 
 def record_key(rec: dict) -> tuple:
+    """The record's `EpisodeSpec.key()` (methods that read no keypoints record none)."""
     return (rec["method"], rec["task"], rec["ood"], rec["seed"], rec.get("requested") or "",
             rec["policy"], rec.get("max_steps") or 0, rec.get("vlm") or "offline",
             rec.get("keypoints") or "state")

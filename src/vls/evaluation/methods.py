@@ -118,6 +118,13 @@ def get_method(name: str) -> Method:
     return table[name]
 
 
+def reads_keypoints(name: str) -> bool:
+    """Whether the method steers from keypoints (`base` and `dynaguide` read none): episodes of
+    the others are the same whichever `--keypoints` a run names, and resume as such."""
+    method = get_method(name)
+    return method.steered and method.program != "dynaguide"
+
+
 def parse_methods(text: str, particles: str | None = None) -> list[str]:
     """`"base,vls"` plus a particle sweep `"1,2,5"` -> ["base", "vls", "vls-p1", ...]."""
     names = [n.strip() for n in text.split(",") if n.strip()]
