@@ -149,6 +149,150 @@ def _load(policy: str, suite: str | None = None) -> checkpoint.Checkpoint:
     return _CACHE[policy]
 
 
+@dataclass
+class _Steering:
+    """What an episode steers with, once the reasoning step has run: a program (and the
+    fallback and stage manager a VLM brings) over a keypoint source, or a baseline's own runner;
+    neither when the method is unsteered or no program resulted. `cams`: renderers to close."""
+
+    program: RewardProgram | None = None
+    fallback: RewardProgram | None = None
+    manager: Any = None
+    source: Any = None
+    baseline: PolicyRunner | None = None
+    cams: tuple = ()
+
+
+def _new_record(spec: EpisodeSpec, suite: Any, instruction: str) -> dict[str, Any]:
+    record: dict[str, Any] = {
+        "method": spec.method, "suite": spec.suite, "task": spec.task,
+        "group": suite.tasks[spec.task].group, "ood": spec.ood, "seed": spec.seed,
+        "instruction": instruction, "requested": spec.instruction, "policy": spec.policy,
+        "max_steps": spec.max_steps, "reward_synthesis_calls": 0,
+        "program_error": None, "stages": 0}
+    if spec.vlm != "offline":
+        record["vlm"] = spec.vlm
+    return record
+
+
+def _dynaguide(spec: EpisodeSpec, ckpt: Any, record: dict[str, Any]) -> _Steering:
+    from vls.evaluation.dynaguide import dynaguide_runner, load_dynamics
+
+    if spec.suite not in DYNAMICS:
+        raise ValueError(f"dynaguide needs a dynamics model of the {spec.suite} suite; "
+                         f"bundled: {sorted(DYNAMICS)}")
+    record["keypoint_source"] = "oracle"  # its embedding is the simulator's scene state
+    return _Steering(baseline=dynaguide_runner(ckpt, load_dynamics(DYNAMICS[spec.suite]),
+                                               spec.task, action_space(spec.suite, ckpt),
+                                               spec.seed))
+
+
+def _reasoning(spec: EpisodeSpec, method: Any, env: Any, ckpt: Any, instruction: str,
+               record: dict[str, Any]) -> _Steering:
+    """Keypoints, then the program (the compiler's or the model's), then a baseline's runner
+    where the method has one. A program that cannot be had is recorded (`program_error`) and
+    the episode runs unsteered."""
+    if method.program == "dynaguide":
+        return _dynaguide(spec, ckpt, record)
+    if not method.steered:
+        return _Steering()
+    # a model reads all grounded keypoints off the image; the compiler one per object
+    kinds = ("centre",) if spec.vlm == "offline" else ("centre", "surface")
+    source, kp_cams = keypoint_source(env, spec.suite, spec.keypoints, kinds)
+    # the protocol's label: exact simulator keypoints are an oracle, RGB-D grounding is not
+    record["keypoint_source"] = "oracle" if spec.keypoints == "state" else "grounding"
+    if spec.keypoints != "state":
+        record["keypoints"] = spec.keypoints
+    out = _Steering(source=source, cams=(kp_cams,))
+    horizon = ckpt.config.horizon
+    try:
+        table = source.table()
+        if spec.vlm == "offline":
+            record["reward_synthesis_calls"] += 1
+            out.program = compile_instruction(instruction, table, horizon)
+        else:
+            out.program, out.fallback, out.manager, vlm_cams = _vlm_reasoning(
+                spec, method, env, source, table, instruction, horizon, record)
+            out.cams += (vlm_cams,)
+        if method.program == "itps":  # the user's target point (itps.py)
+            from vls.evaluation.itps import itps_runner, user_target
+
+            out.baseline = itps_runner(ckpt, action_space(spec.suite, ckpt), source,
+                                       user_target(out.program), spec.seed,
+                                       batch=method.particles,
+                                       tcp_offset=get_suite(spec.suite).tcp_offset)
+        if method.program == "target":
+            out.program = target_program(out.program, horizon)
+    except (CompileError, RewardProgramError, GroundingError) as e:
+        record["program_error"] = str(e)
+        out.program = out.baseline = None
+    return out
+
+
+def _runner(spec: EpisodeSpec, method: Any, ckpt: Any, steering: _Steering,
+            record: dict[str, Any]) -> PolicyRunner:
+    """The baseline's runner, the VLS controller over the program, or the frozen policy."""
+    if steering.baseline is not None:
+        runner = steering.baseline
+        runner.reset(spec.seed)
+        record["stages"] = 1
+        return runner
+    if steering.program is None:
+        runner = PolicyRunner(ckpt, spec.seed)
+        runner.reset(spec.seed)
+        return runner
+    prior = unlearned_prior(ckpt, method.controller.steer_eta) if method.prior else None
+    controller = VLSController(ckpt, method.steering, action_space(spec.suite, ckpt),
+                               method.controller, manager=steering.manager, seed=spec.seed,
+                               prior=prior, tcp_offset=get_suite(spec.suite).tcp_offset)
+    controller.begin(steering.program, steering.source, fallback=steering.fallback,
+                     seed=spec.seed)
+    record["stages"] = len(steering.program.stages)
+    return controller
+
+
+def _rollout(spec: EpisodeSpec, env: Any, obs: Any, runner: PolicyRunner,
+             frames: list | None, cams: Any, camera: str | None) -> dict[str, Any]:
+    """Step the env with the runner's actions until success, truncation or the step limit."""
+    check = completion_checker(env)
+    chunk_ms, success, steps, completed = [], False, 0, set()
+    for _ in range(spec.max_steps or env.max_steps):
+        steps += 1
+        fresh = not runner.queue
+        t0 = time.perf_counter()
+        action = runner.act(obs)
+        if fresh:
+            chunk_ms.append(1000.0 * (time.perf_counter() - t0))
+        obs, _, success, truncated, _ = env.step(action)
+        completed = check(success)
+        if cams is not None:
+            view = cams.render(env.data, depth=False, segmentation=False)[camera]
+            frames.append((view.rgb, _overlay(runner, success)))
+        if success or truncated or steps == spec.max_steps:
+            break
+    return {"success": bool(success), "steps": steps, "completed": sorted(completed),
+            "chunk_ms": [round(v, 2) for v in chunk_ms]}
+
+
+def _summary(spec: EpisodeSpec, runner: PolicyRunner, steering: _Steering, trace: bool
+             ) -> dict[str, Any]:
+    """What the controller (or a baseline's runner) reports about the episode."""
+    out: dict[str, Any] = {}
+    if isinstance(runner, VLSController):
+        s = runner.summary()
+        out.update(stage_reached=s["stages_reached"], reward_failures=s["reward_failures"])
+        if s["reward_failures"]:  # why a reward failed at run time (the episode went on)
+            out["reward_failure_reasons"] = s["reward_failure_reasons"]
+        if spec.keypoints != "state":
+            out["grounding_ms"] = [round(v, 2) for v in steering.source.ms]
+        if steering.manager is not None:
+            out.update(stage_decision_calls=steering.manager.calls,
+                       stage_decision_fallbacks=steering.manager.fallbacks)
+    if trace and (isinstance(runner, VLSController) or steering.baseline is not None):
+        out["trace"] = runner.trace
+    return out
+
+
 def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = None,
                 camera: str | None = None) -> dict[str, Any]:
     """Run one episode. `frames`, if given, receives `(rgb image, overlay text)` per step."""
@@ -161,106 +305,20 @@ def run_episode(spec: EpisodeSpec, trace: bool = False, frames: list | None = No
     obs, info = env.reset(seed=spec.seed)
     instruction = spec.instruction or info["instruction"]
     torch.manual_seed(spec.seed)
-    record: dict[str, Any] = {
-        "method": spec.method, "suite": spec.suite, "task": spec.task,
-        "group": suite.tasks[spec.task].group, "ood": spec.ood, "seed": spec.seed,
-        "instruction": instruction, "requested": spec.instruction, "policy": spec.policy,
-        "max_steps": spec.max_steps, "reward_synthesis_calls": 0,
-        "program_error": None, "stages": 0}
-    if spec.vlm != "offline":
-        record["vlm"] = spec.vlm
-    runner: PolicyRunner
-    program = fallback = manager = vlm_cams = kp_cams = None
-    baseline = None  # a baseline's own runner (dynaguide.py, itps.py): no stages, no triggers
-    if method.program == "dynaguide":
-        from vls.evaluation.dynaguide import dynaguide_runner, load_dynamics
-
-        if spec.suite not in DYNAMICS:
-            raise ValueError(f"dynaguide needs a dynamics model of the {spec.suite} suite; "
-                             f"bundled: {sorted(DYNAMICS)}")
-        baseline = dynaguide_runner(ckpt, load_dynamics(DYNAMICS[spec.suite]), spec.task,
-                                    action_space(spec.suite, ckpt), spec.seed)
-        record["keypoint_source"] = "oracle"  # its embedding is the simulator's scene state
-    elif method.steered:
-        # a model reads all grounded keypoints off the image; the compiler one per object
-        kinds = ("centre",) if spec.vlm == "offline" else ("centre", "surface")
-        source, kp_cams = keypoint_source(env, spec.suite, spec.keypoints, kinds)
-        # the protocol's label: exact simulator keypoints are an oracle, RGB-D grounding is not
-        record["keypoint_source"] = "oracle" if spec.keypoints == "state" else "grounding"
-        if spec.keypoints != "state":
-            record["keypoints"] = spec.keypoints
-        try:
-            table = source.table()
-            if spec.vlm == "offline":
-                record["reward_synthesis_calls"] += 1
-                program = compile_instruction(instruction, table, ckpt.config.horizon)
-            else:
-                program, fallback, manager, vlm_cams = _vlm_reasoning(
-                    spec, method, env, source, table, instruction, ckpt.config.horizon, record)
-            if method.program == "itps":  # the user's target point (itps.py)
-                from vls.evaluation.itps import itps_runner, user_target
-
-                baseline = itps_runner(ckpt, action_space(spec.suite, ckpt), source,
-                                       user_target(program), spec.seed, batch=method.particles,
-                                       tcp_offset=suite.tcp_offset)
-            if method.program == "target":
-                program = target_program(program, ckpt.config.horizon)
-        except (CompileError, RewardProgramError, GroundingError) as e:
-            record["program_error"] = str(e)
-    if baseline is not None:
-        runner = baseline
-        runner.reset(spec.seed)
-        record["stages"] = 1
-    elif program is not None:
-        prior = unlearned_prior(ckpt, method.controller.steer_eta) if method.prior else None
-        runner = VLSController(ckpt, method.steering, action_space(spec.suite, ckpt),
-                               method.controller, manager=manager, seed=spec.seed,
-                               prior=prior, tcp_offset=get_suite(spec.suite).tcp_offset)
-        runner.begin(program, source, fallback=fallback, seed=spec.seed)
-        record["stages"] = len(program.stages)
-    else:
-        runner = PolicyRunner(ckpt, spec.seed)
-        runner.reset(spec.seed)
-    runner.set_instruction(instruction)  # what a language-conditioned policy reads
-    cams = env.cameras((camera,)) if frames is not None and camera else None
-    check = completion_checker(env)
-    chunk_ms, success, steps, completed = [], False, 0, set()
+    record = _new_record(spec, suite, instruction)
+    steering, cams = _Steering(), None
     try:
-        for _ in range(spec.max_steps or env.max_steps):
-            steps += 1
-            fresh = not runner.queue
-            t0 = time.perf_counter()
-            action = runner.act(obs)
-            if fresh:
-                chunk_ms.append(1000.0 * (time.perf_counter() - t0))
-            obs, _, success, truncated, _ = env.step(action)
-            completed = check(success)
-            if cams is not None:
-                view = cams.render(env.data, depth=False, segmentation=False)[camera]
-                frames.append((view.rgb, _overlay(runner, success)))
-            if success or truncated or steps == spec.max_steps:
-                break
+        steering = _reasoning(spec, method, env, ckpt, instruction, record)
+        runner = _runner(spec, method, ckpt, steering, record)
+        runner.set_instruction(instruction)  # what a language-conditioned policy reads
+        cams = env.cameras((camera,)) if frames is not None and camera else None
+        record.update(_rollout(spec, env, obs, runner, frames, cams, camera))
     finally:
-        for c in (cams, vlm_cams, kp_cams):
+        for c in (cams, *steering.cams):
             if c is not None:
                 c.close()
         env.close()
-    record.update(success=bool(success), steps=steps, completed=sorted(completed),
-                  chunk_ms=[round(v, 2) for v in chunk_ms])
-    if isinstance(runner, VLSController):
-        s = runner.summary()
-        record.update(stage_reached=s["stages_reached"], reward_failures=s["reward_failures"])
-        if s["reward_failures"]:  # why a reward failed at run time (the episode went on)
-            record["reward_failure_reasons"] = s["reward_failure_reasons"]
-        if spec.keypoints != "state":
-            record["grounding_ms"] = [round(v, 2) for v in source.ms]
-        if manager is not None:
-            record.update(stage_decision_calls=manager.calls,
-                          stage_decision_fallbacks=manager.fallbacks)
-        if trace:
-            record["trace"] = runner.trace
-    elif baseline is not None and trace:
-        record["trace"] = runner.trace
+    record.update(_summary(spec, runner, steering, trace))
     return record
 
 
