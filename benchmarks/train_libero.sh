@@ -33,6 +33,17 @@ for suite in $SUITES; do
       --out "$WORK/$suite-$kind" --json > "$WORK/train-$s-$kind.json" &
   done
   wait
+  # The DynaGuide baseline's dynamics model (issue 21): trained on the policy's own
+  # demonstrations; goal embeddings from 10 demonstrations per task on the dev layouts 20-24
+  # (seeds 20-24 and 70-74), apart from the test layouts; 3000 steps as on the tabletop
+  for seed in 20 70; do
+    $VLS collect --suite "$suite" --tasks all --episodes 5 --seed "$seed" --noise 0.1 \
+      --out "$WORK/goals-$s-s$seed" --json > "$WORK/goals-$s-s$seed.json" &
+  done
+  wait
+  .venv/bin/python -c "from vls.evaluation.dynaguide import train_dynamics; \
+train_dynamics('$WORK/demos-$s-s25,$WORK/demos-$s-s75', '$WORK/goals-$s-s20,$WORK/goals-$s-s70', \
+'$DEST/$suite-dynamics', steps=3000, suite='$suite', progress=False)"
   for kind in $KINDS; do
     mkdir -p "$DEST/$suite-$kind"
     cp "$WORK/$suite-$kind/model.safetensors" "$WORK/$suite-$kind/config.json" \

@@ -11,10 +11,12 @@ pytest.importorskip("mujoco")
 
 from vls.envs.tabletop.env import TabletopEnv
 from vls.evaluation.dynaguide import (
+    TABLETOP_FEATURES,
     DynaGuideObjective,
     guidance_value,
     load_dynamics,
     sanity_check,
+    scene_feature_index,
     train_dynamics,
 )
 from vls.evaluation.episode import EpisodeSpec, run_episode
@@ -63,6 +65,13 @@ def test_training_saves_a_checked_model(tmp_path):
     assert torch.allclose(dyn.goals["lift-red"], dyn.embed(torch.tensor(np.stack(last))))
     with pytest.raises(ValueError, match="no goal examples"):
         DynaGuideObjective(dyn, "open-drawer", None)
+    assert dyn.meta["features"] == list(TABLETOP_FEATURES) and dyn.meta["suite"] == "tabletop"
+    # the embedding reads the state entries the checkpoint names, whatever the suite
+    three = load_dynamics(train_dynamics(tmp_path / "d", tmp_path / "g", tmp_path / "m3",
+                                         steps=20, progress=False, features=[4, 5, 6])
+                          and tmp_path / "m3")
+    assert three.goals["lift-red"].shape == (2, 3)
+    assert torch.allclose(three.goals["lift-red"], three.embed(torch.tensor(np.stack(last))))
     bad = tmp_path / "bad"
     shutil.copytree(tmp_path / "m", bad)
     data = bytearray((bad / "model.safetensors").read_bytes())
@@ -92,3 +101,25 @@ def test_dynaguide_episode_and_suite_check():
     with pytest.raises(ValueError, match="dynamics model of the metaworld"):
         run_episode(EpisodeSpec("metaworld", "reach", "none", 0, "dynaguide",
                                 "metaworld-reach-diffusion", max_steps=8))
+
+
+def test_on_libero_the_embedding_is_where_the_objects_and_fixtures_are():
+    """Each object's position and each fixture joint of the task's state layout; not the arm,
+    not the quaternions."""
+    pytest.importorskip("libero")
+    from vls.envs.suites import get_suite
+
+    task = "pick-up-the-black-bowl-on-the-stove-and-place-it-on-the-plate"
+    index = scene_feature_index("libero-spatial", task)
+    env = get_suite("libero-spatial").make_env(task, "none")
+    try:
+        slices, fields = env.state_slices(), env.state_fields()
+    finally:
+        env.close()
+    named = {i: name for name, sl in slices.items() for i in range(sl.start, sl.stop)}
+    picked = {named[i] for i in index}
+    objects = {n for n, k in fields if n.endswith("_pos") and n not in ("eef_pos", "joint_pos")}
+    joints = {n for n, k in fields if k == 1}
+    assert picked == objects | joints and len(index) == 3 * len(objects) + len(joints)
+    with pytest.raises(ValueError, match="no DynaGuide scene features"):
+        scene_feature_index("metaworld")

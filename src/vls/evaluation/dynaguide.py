@@ -25,8 +25,10 @@ What DynaGuide does (reference: github.com/MaxDu17/DynaGuide, `core/dynaguide.py
 Departures (features and scale):
 
 - Embedding: the weight-free default replaces DINOv2 patch tokens of a camera image by the scene
-  state the simulator reports (cube xyz and the parts' joint fractions, 13 numbers on the
-  tabletop), standardised over the play data and multiplied by `EMBED_SCALE` = 10. The scale sets
+  state the simulator reports (`scene_feature_index`: on the tabletop the cubes' xyz and the
+  parts' joint fractions, 13 numbers; on LIBERO every object's position and every fixture
+  joint, 19 numbers on libero-spatial), standardised over the play data and multiplied by
+  `EMBED_SCALE` = 10. The scale sets
   what alpha means: distances between the outcomes of different behaviours are then a few tens to
   a few hundred units, the regime in which the reference's alpha of 20-40 was chosen (DINO patch
   distances). No DINOv2 weights are reachable from these machines, so no image variant is shipped.
@@ -39,7 +41,8 @@ Departures (features and scale):
   step at the same level without re-noising.
 
 Checkpoint: `model.safetensors` + `config.json` (format "vls-dynamics", version 2: statistics,
-goal embeddings per task, the guidance defaults, the training recipe, the weights' hash).
+goal embeddings per task, the guidance defaults, the suite and the state indices embedded
+(`features`; a config without them is the tabletop's), the training recipe, the weights' hash).
 """
 
 from __future__ import annotations
@@ -60,16 +63,40 @@ from vls.steering import SteeringConfig, steer
 from vls.training.runner import PolicyRunner
 
 FORMAT, VERSION = "vls-dynamics", 2
-CUBE_POS, PART_STATE = slice(4, 13), slice(25, 29)  # tabletop STATE_FIELDS
+# tabletop STATE_FIELDS: cube xyz (9) and the parts' joint fractions (4)
+TABLETOP_FEATURES = (*range(4, 13), *range(25, 29))
 EMBED_SCALE = 10.0
 ALPHA, SCALE, PASSES = 30.0, 1.5, 4  # the reference's articulated-object setting
 
 
-def scene_features(state: np.ndarray | Tensor):
-    """`[..., 13]`: cube xyz (9) and part fractions (4) of tabletop states `[..., 41]`."""
-    if isinstance(state, Tensor):
-        return torch.cat([state[..., CUBE_POS], state[..., PART_STATE]], dim=-1)
-    return np.concatenate([state[..., CUBE_POS], state[..., PART_STATE]], axis=-1)
+def scene_feature_index(suite: str, task: str | None = None) -> list[int]:
+    """The state indices DynaGuide's weight-free embedding reads: what the scene looks like, not
+    the arm. Tabletop: cube xyz and part fractions. LIBERO: each object's position and each
+    fixture joint of the task's state layout (`LiberoEnv.state_fields()`; the quaternions are
+    left out, as a camera sees a pose mostly through where things are)."""
+    if suite == "tabletop":
+        return list(TABLETOP_FEATURES)
+    if suite.startswith("libero"):
+        from vls.envs.suites import get_suite
+
+        s = get_suite(suite)
+        env = s.make_env(task or sorted(s.tasks)[0], "none")
+        try:
+            slices = env.state_slices()
+        finally:
+            env.close()
+        from vls.envs.libero.env import PROPRIO
+
+        proprio = {name for name, _ in PROPRIO}
+        keep = [n for n in slices if n not in proprio and not n.endswith("_quat")]
+        return [i for n in keep for i in range(slices[n].start, slices[n].stop)]
+    raise ValueError(f"no DynaGuide scene features for the {suite} suite")
+
+
+def scene_features(state: np.ndarray | Tensor,
+                   index: list[int] | tuple[int, ...] = TABLETOP_FEATURES):
+    """`[..., F]`: the embedded state entries `index` of states `[..., S]`."""
+    return state[..., list(index)]
 
 
 class DynamicsModel(nn.Module):
@@ -97,7 +124,7 @@ class Dynamics:
 
     def embed(self, state: Tensor) -> Tensor:
         """z(s) `[..., E]` of states `[..., S]`."""
-        f = scene_features(state)
+        f = scene_features(state, self.meta.get("features", TABLETOP_FEATURES))
         return EMBED_SCALE * (f - self.stats["feat_mean"]) / self.stats["feat_std"]
 
     def predict(self, state: Tensor, chunk: Tensor) -> Tensor:
@@ -126,20 +153,23 @@ def _windows(episodes, horizon: int):
 
 def train_dynamics(data: str | Path, goals: str | Path, out: str | Path, horizon: int = 16,
                    steps: int = 3000, batch: int = 512, seed: int = 0, noised: bool = True,
-                   dropout: float = 0.2, weight_decay: float = 1e-3, progress: bool = True
-                   ) -> dict:
-    """Train on the play data in `data`; goal embeddings from the demonstrations in `goals`."""
+                   dropout: float = 0.2, weight_decay: float = 1e-3, progress: bool = True,
+                   suite: str = "tabletop", features: list[int] | None = None) -> dict:
+    """Train on the play data in `data`; goal embeddings from the demonstrations in `goals`;
+    the embedding reads `features` (default: `scene_feature_index(suite)`)."""
     from tqdm import tqdm
 
     from vls.policies.diffusion import make_scheduler
     from vls.training.data import read_episodes
 
     episodes = read_episodes(data)
+    features = list(scene_feature_index(suite, episodes[0][2]) if features is None
+                    else features)
     s, a, last = (torch.tensor(v, dtype=torch.float32) for v in _windows(episodes, horizon))
-    feats = scene_features(s)
+    feats = scene_features(s, features)
     stats = {"obs_mean": s.mean(0), "obs_std": s.std(0).clamp_min(0.01),
              "feat_mean": feats.mean(0), "feat_std": feats.std(0).clamp_min(0.02)}
-    model_stats = Dynamics(None, stats, {}, {})  # type: ignore[arg-type]
+    model_stats = Dynamics(None, stats, {}, {"features": features})  # type: ignore[arg-type]
     z_last = model_stats.embed(last)
     sn = (s - stats["obs_mean"]) / stats["obs_std"]
     goal_eps = read_episodes(goals)
@@ -191,7 +221,8 @@ def train_dynamics(data: str | Path, goals: str | Path, out: str | Path, horizon
         counts[task] = counts.get(task, 0) + 1
     meta = {"format": FORMAT, "version": VERSION, "obs_dim": int(s.shape[1]),
             "horizon": horizon, "action_dim": int(a.shape[-1]), "embed_dim": int(z_last.shape[1]),
-            "embed_scale": EMBED_SCALE, "alpha": ALPHA, "scale": SCALE, "passes": PASSES,
+            "suite": suite, "features": features, "embed_scale": EMBED_SCALE, "alpha": ALPHA,
+            "scale": SCALE, "passes": PASSES,
             "steps": steps, "batch": batch, "seed": seed, "noised": noised,
             "dropout": dropout, "weight_decay": weight_decay,
             "play_demos": counts, "goal_demos": {k: len(v) for k, v in goal_z.items()},
@@ -306,7 +337,7 @@ def sanity_check(dynamics: Dynamics, ckpt: Any, demos: str | Path, tasks: list[s
     from vls.evaluation.episode import action_space
     from vls.training.data import read_episodes
 
-    space = action_space("tabletop", ckpt)
+    space = action_space(dynamics.meta.get("suite", "tabletop"), ckpt)
     policy = ckpt.policy()
     scale = torch.tensor(space.normalizer.scale)
     offset = torch.tensor(space.normalizer.offset)

@@ -132,7 +132,7 @@ def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, source: Any, table:
 
 
 _CACHE: dict[str, checkpoint.Checkpoint] = {}
-DYNAMICS = {"tabletop": "tabletop-dynamics"}  # bundled dynamics models (DynaGuide baseline)
+DYNAMICS = "{suite}-dynamics"  # the bundled dynamics model of a suite (DynaGuide baseline)
 
 
 def _load(policy: str, suite: str | None = None) -> checkpoint.Checkpoint:
@@ -178,13 +178,14 @@ def _new_record(spec: EpisodeSpec, suite: Any, instruction: str) -> dict[str, An
 def _dynaguide(spec: EpisodeSpec, ckpt: Any, record: dict[str, Any]) -> _Steering:
     from vls.evaluation.dynaguide import dynaguide_runner, load_dynamics
 
-    if spec.suite not in DYNAMICS:
-        raise ValueError(f"dynaguide needs a dynamics model of the {spec.suite} suite; "
-                         f"bundled: {sorted(DYNAMICS)}")
+    name = DYNAMICS.format(suite=spec.suite)
+    if not (checkpoint.BUNDLED / name / "config.json").is_file():
+        raise ValueError(f"dynaguide needs a dynamics model of the {spec.suite} suite (bundled "
+                         f"as {name}: benchmarks/train_bundled.sh trains the tabletop's, "
+                         "benchmarks/train_libero.sh the LIBERO suites')")
     record["keypoint_source"] = "oracle"  # its embedding is the simulator's scene state
-    return _Steering(baseline=dynaguide_runner(ckpt, load_dynamics(DYNAMICS[spec.suite]),
-                                               spec.task, action_space(spec.suite, ckpt),
-                                               spec.seed))
+    return _Steering(baseline=dynaguide_runner(ckpt, load_dynamics(name), spec.task,
+                                               action_space(spec.suite, ckpt), spec.seed))
 
 
 def _reasoning(spec: EpisodeSpec, method: Any, env: Any, ckpt: Any, instruction: str,
