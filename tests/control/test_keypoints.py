@@ -1,5 +1,7 @@
 """Keypoints from simulator state, and every benchmark instruction compiling to the right plan."""
 
+import re
+
 import pytest
 import torch
 
@@ -10,7 +12,7 @@ from vls.envs.metaworld import TASKS as MW_TASKS
 from vls.envs.metaworld import MetaWorldEnv
 from vls.envs.tabletop.env import TabletopEnv
 from vls.envs.tabletop.tasks import TASKS
-from vls.rewards.compiler import compile_instruction
+from vls.rewards.compiler import CompileError, compile_instruction
 
 
 def _final_stage(task):
@@ -28,8 +30,14 @@ def test_every_tabletop_phrasing_compiles_to_its_task(name):
     env = TabletopEnv(name, ood="distractor")
     env.reset(seed=2)
     table = StateKeypoints(env).table()
+    # the training templates compile to their task; a held-out phrasing (the compiler is frozen
+    # against them, issue 20) compiles to its task or is refused, never misread as another
     for text in task.instructions + task.held_out:
-        program = compile_instruction(text, table)
+        try:
+            program = compile_instruction(text, table)
+        except CompileError:
+            assert text in task.held_out, text
+            continue
         assert program.stages[-1].name == _final_stage(task), text
         if task.cube:  # the program refers to the right cube
             cube = next(k.id for k in table if k.label == f"{task.cube} cube")
@@ -104,10 +112,18 @@ def test_decoded_tcp_reaches_where_the_real_tcp_goes(suite):
 @pytest.mark.parametrize("name", ["lift-red", "push-blue-left", "push-pink-right"])
 def test_instruction_perturbation_phrasings_compile_to_the_right_cube(name):
     task = TASKS[name]
+    named_by_place = 0
     for seed in range(12):  # half the seeds name the cube by place ("the middle cube")
         env = TabletopEnv(name, ood="instruction")
         env.reset(seed=seed)
         table = StateKeypoints(env).table()
         cube = next(k.id for k in table if k.label == f"{task.cube} cube")
-        program = compile_instruction(env.instruction, table)
+        relational = re.search(r"\b(leftmost|rightmost|middle)\b", env.instruction)
+        try:
+            program = compile_instruction(env.instruction, table)
+        except CompileError:  # a held-out phrasing it does not know: refused, not misread
+            assert not relational, env.instruction
+            continue
         assert f"kp[{cube}]" in program.stages[-1].source, env.instruction
+        named_by_place += bool(relational)
+    assert named_by_place >= 3

@@ -280,9 +280,11 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
                 _Stage("push", f"soft_and(reach(traj, {kp.format(g.id)}, scale=0.04), "
                                "gripper_held_closed(grip))")]
 
+    # the whole sentence must parse: a direction word it does not know is refused, not read as
+    # the default (up)
     m = re.match(r"(?:flip|toggle|turn|switch|raise|lower|lift|push|pull|move|press)\s+"
-                 r"(?:on\s+|off\s+|up\s+|down\s+)?(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)\b",
-                 t)
+                 r"(?:on\s+|off\s+|up\s+|down\s+)?(?:the\s+)?(?:light\s+)?(?P<part>switch|lever)"
+                 r"(?:\s+(?:up|down|on|off))?$", t)
     if m:
         part = scene.find(m["part"], "switch", "lever")
         if part is None:
