@@ -97,6 +97,19 @@ def test_schmitt_events_and_stall():
     assert [trig.update(r) for r in (0.35, 0.2)] == [None, None]  # a new best resets patience
 
 
+def test_stall_fires_in_the_band_and_while_a_satisfied_stage_waits_for_its_gripper():
+    """A grasp stage's reward rose above `high` (ADVANCE: the manager holds for the close) and
+    then hung in the band while the policy never closed (LIBERO dev seed 1022, next to the
+    ramekin: 22 chunks at R 0.62-0.73, lambda 1.3-1.6). Nothing fired before; now STALL
+    does, every `patience` chunks without a new best, and the manager retries."""
+    trig = SchmittTrigger(0.8, 0.6, patience=3)
+    assert [trig.update(r) for r in (0.5, 0.85, 0.72, 0.7, 0.66, 0.69, 0.7, 0.64)] == [
+        None, Event.ADVANCE, None, None, Event.STALL, None, None, Event.STALL]
+    trig = SchmittTrigger(0.8, 0.6, patience=3)  # in the band, never above it
+    assert [trig.update(r) for r in (0.7, 0.75, 0.72, 0.7, 0.74)] == [
+        None, None, None, None, Event.STALL]
+
+
 def _program(grippers):
     return RewardProgram("t", [Keypoint(0, "cube", (0.0, 0.6, 0.02))],
                          [Stage(f"s{i}", "", gripper=g) for i, g in enumerate(grippers)])

@@ -3,12 +3,16 @@
 `SchmittTrigger` keeps state (hysteresis): its output goes high when R > high and low again only
 when R < low, and it reports an event only when the output changes (ADVANCE on the way up,
 REINFORCE on the way down), so a reward that wanders around either threshold does not chatter.
-A stage that stays low for `patience` chunks without beating its best reward reports STALL.
+A stage that goes `patience` chunks without beating its best reward, and has not ended, reports
+STALL: below the high threshold (the reward stuck in the band as well as below it), and above it
+where the stage waits for a gripper event that does not come (a grasp stage whose reward is
+satisfied while the policy never closes: the stage manager holds on ADVANCE there, and before
+this watchdog nothing else would ever fire, the reward staying in the hysteresis band).
 
 `ThresholdTrigger` is the `vls-no-schmitt` ablation: the same trigger with its hysteresis band
 closed, one threshold (`high`) for both directions. It keeps the Schmitt trigger's event rules
-(ADVANCE on the way up, REINFORCE on the way down, STALL after `patience` low chunks without a
-new best), so the ablation changes one thing. (Emitting REINFORCE on every low chunk, as an
+(ADVANCE on the way up, REINFORCE on the way down, STALL after `patience` chunks without a new
+best), so the ablation changes one thing. (Emitting REINFORCE on every low chunk, as an
 earlier memoryless version did, also retried and escalated lambda on every such chunk: it mixed
 hysteresis with escalating guidance.)
 """
@@ -21,7 +25,7 @@ from enum import StrEnum
 class Event(StrEnum):
     ADVANCE = "advance"  # the stage's reward rose above its high threshold
     REINFORCE = "reinforce"  # it fell below the low threshold (after having been high)
-    STALL = "stall"  # low for `patience` chunks with no new best
+    STALL = "stall"  # `patience` chunks with no new best (the stage not ended)
     CLOSED = "gripper_closed"  # the executed gripper command went from open to closed
     OPENED = "gripper_opened"
     DROPPED = "dropped"  # the object grasped at CLOSED is no longer at the hand
@@ -42,19 +46,19 @@ class SchmittTrigger:
     def update(self, reward: float) -> Event | None:
         if not self.state and reward > self.high:
             self.state, self.waiting = True, 0
+            self.best = max(self.best, reward)
             return Event.ADVANCE
         if self.state and reward < self.low:
             self.state, self.waiting = False, 0
             self.best = reward
             return Event.REINFORCE
-        if not self.state and reward < self.low:
-            if reward > self.best:
-                self.best, self.waiting = reward, 0
-            else:
-                self.waiting += 1
-                if self.waiting >= self.patience:
-                    self.waiting = 0
-                    return Event.STALL
+        if reward > self.best:
+            self.best, self.waiting = reward, 0
+            return None
+        self.waiting += 1
+        if self.waiting >= self.patience:
+            self.waiting = 0
+            return Event.STALL
         return None
 
 

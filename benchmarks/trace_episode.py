@@ -1,0 +1,97 @@
+"""One episode with the controller's per-chunk trace, for dev-seed diagnosis (issue 19).
+
+    .venv/bin/python benchmarks/trace_episode.py --suite libero-spatial --task TASK \
+        --ood position --seed 1020 --method vls [--set lambda_max=14] [--json OUT]
+
+Prints per chunk: stage, the chosen chunk's reward R, lambda, events (gripper, trigger), the
+hand's distance to each keypoint the stage's reward reads, and the executed gripper command.
+`--set FIELD=VALUE` overrides a field of the suite (`vls.envs.suites.Suite`: lambda_max,
+hold_gap, grasp_distance, ...) for this run only: a dev knob, never a table setting. Use dev
+seeds (1000-1999).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import re
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--suite", required=True)
+    ap.add_argument("--task", required=True)
+    ap.add_argument("--ood", default="position")
+    ap.add_argument("--seed", type=int, default=1020)
+    ap.add_argument("--method", default="vls")
+    ap.add_argument("--policy", default=None)
+    ap.add_argument("--keypoints", default="grounding")
+    ap.add_argument("--set", action="append", default=[], help="FIELD=VALUE on the suite")
+    ap.add_argument("--json", default=None, help="write the record with its trace here")
+    args = ap.parse_args()
+
+    import vls.envs.suites as suites
+    import vls.evaluation.episode as episode
+    from vls.evaluation.cli import DEFAULT_POLICY
+
+    changes = {}
+    for item in args.set:
+        k, v = item.split("=", 1)
+        changes[k] = json.loads(v) if not re.fullmatch(r"[A-Za-z_-]+", v) else v
+    if changes:  # for_suite reads vls.envs.suites.get_suite at call time
+        original = suites.get_suite
+
+        def patched(name: str):
+            return dataclasses.replace(original(name), **changes)
+
+        suites.get_suite = episode.get_suite = patched
+    programs: list = []
+    begin, sample = episode.VLSController.begin, episode.VLSController.sample_chunk
+
+    def traced_begin(self, program, source, **kw):
+        programs.append(program)
+        positions = source.positions
+
+        def remember():
+            self._last_kp = positions()
+            return self._last_kp
+
+        source.positions = remember
+        return begin(self, program, source, **kw)
+
+    def traced_sample(self, condition):
+        chunk = sample(self, condition)
+        hand = np.asarray(self.state[:3]) + np.asarray(self.tcp_offset)
+        ids = [int(i) for i in re.findall(r"kp\[(\d+)\]",
+                                          self.program.stages[self.trace[-1]["stage"]].source)]
+        kp = self._last_kp.numpy()
+        self.trace[-1]["distance_cm"] = {i: round(100 * float(np.linalg.norm(kp[i] - hand)), 1)
+                                         for i in dict.fromkeys(ids)}
+        self.trace[-1]["grip"] = round(float(chunk[: self.cfg.n_action_steps, -1].mean()), 2)
+        return chunk
+
+    episode.VLSController.begin, episode.VLSController.sample_chunk = traced_begin, traced_sample
+    spec = episode.EpisodeSpec(args.suite, args.task, args.ood, args.seed, args.method,
+                               args.policy or DEFAULT_POLICY[args.suite].format(task=args.task),
+                               keypoints=args.keypoints)
+    rec = episode.run_episode(spec, trace=True)
+    print(f"{args.method} {args.task} {args.ood} seed {args.seed} {changes or ''}: success "
+          f"{rec['success']} in {rec['steps']} steps, stage_reached {rec.get('stage_reached')}")
+    if programs:
+        for i, st in enumerate(programs[0].stages):
+            print(f"  stage {i} {st.name}: {st.source.splitlines()[-1].strip()[:150]}")
+    for row in rec.get("trace", []):
+        print(f"  chunk {row['chunk']:2d} stage {row['stage']} R {row.get('reward', np.nan):.2f}"
+              f" lam {row.get('lambda', np.nan):5.2f} -> {row.get('next_lambda', 0):5.2f}"
+              f" grip {row.get('grip', np.nan):5.2f} cm {row.get('distance_cm')}"
+              f" {','.join(row.get('events', []))}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rec, f, default=lambda o: o.tolist() if isinstance(o, np.ndarray) else str(o))
+
+
+if __name__ == "__main__":
+    main()
