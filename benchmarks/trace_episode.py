@@ -65,11 +65,24 @@ def main() -> None:
     def traced_sample(self, condition):
         chunk = sample(self, condition)
         hand = np.asarray(self.state[:3]) + np.asarray(self.tcp_offset)
+        if len(self.trace) > 1 and "predicted" in self.trace[-2]:  # where the last chunk was
+            # decoded to bring the hand after its executed steps, against where it is
+            self.trace[-1]["decode_err_cm"] = round(100 * float(np.linalg.norm(
+                self.trace[-2]["predicted"] - hand)), 1)
+            self.trace[-1]["moved_cm"] = round(100 * float(np.linalg.norm(
+                self.trace[-2]["hand"] - hand)), 1)
+        import torch
+
+        n = self.cfg.n_action_steps
+        path = self.space.decode(chunk[None], torch.tensor(hand, dtype=torch.float32)).positions
+        self.trace[-1]["hand"], self.trace[-1]["predicted"] = hand, path[0, n].numpy()
         ids = [int(i) for i in re.findall(r"kp\[(\d+)\]",
                                           self.program.stages[self.trace[-1]["stage"]].source)]
         kp = self._last_kp.numpy()
         self.trace[-1]["distance_cm"] = {i: round(100 * float(np.linalg.norm(kp[i] - hand)), 1)
                                          for i in dict.fromkeys(ids)}
+        if ids:  # hand - the first keypoint the stage reads, cm (x right, y away, z up)
+            self.trace[-1]["offset_cm"] = [round(100 * float(v), 1) for v in hand - kp[ids[0]]]
         self.trace[-1]["grip"] = round(float(chunk[: self.cfg.n_action_steps, -1].mean()), 2)
         return chunk
 
@@ -87,6 +100,8 @@ def main() -> None:
         print(f"  chunk {row['chunk']:2d} stage {row['stage']} R {row.get('reward', np.nan):.2f}"
               f" lam {row.get('lambda', np.nan):5.2f} -> {row.get('next_lambda', 0):5.2f}"
               f" grip {row.get('grip', np.nan):5.2f} cm {row.get('distance_cm')}"
+              f" off {row.get('offset_cm')} moved {row.get('moved_cm', np.nan):4.1f}"
+              f" decode err {row.get('decode_err_cm', np.nan):4.1f}"
               f" {','.join(row.get('events', []))}")
     if args.json:
         with open(args.json, "w") as f:

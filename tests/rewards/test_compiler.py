@@ -91,9 +91,10 @@ def above(p, h=0.1):
     return (p[0], p[1], p[2] + h)
 
 
-def down_to(p):
+def down_to(p, start=(0.0, 0.45, 0.2)):
     """From the start to 10 cm over p, then straight down onto p."""
-    return torch.cat([path_to(above(p), n=9), path_to(p, start=above(p), n=9)[:, 1:]], dim=1)
+    return torch.cat([path_to(above(p), start=start, n=9),
+                      path_to(p, start=above(p), n=9)[:, 1:]], dim=1)
 
 
 def shifted(p, dx=0.0, dy=0.0):
@@ -238,7 +239,8 @@ def test_a_bowl_is_grasped_anywhere_on_its_rim_a_cube_at_its_centre():
     bowl = BETWEEN[1].xyz
     rim = (bowl[0] + 0.045, bowl[1], bowl[2])  # the policy's own grasp: a finger inside the rim
     far = (bowl[0] + 0.12, bowl[1], bowl[2])
-    on_rim, off = score(program, 0, down_to(rim)), score(program, 0, down_to(far))
+    hand = (0.0, 0.0, 1.15)  # where LIBERO's hand starts, above the table (z = 0.9)
+    on_rim, off = (score(program, 0, down_to(p, start=hand)) for p in (rim, far))
     assert on_rim > 0.75 and on_rim - off > 0.25
     cube = compile_instruction("pick up the red cube and put it on the plate", SCENE)
     red = SCENE[0].xyz

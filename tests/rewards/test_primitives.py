@@ -54,6 +54,24 @@ def test_directions_and_approach():
         from_side, cube).item()
 
 
+def test_a_wide_object_is_entered_over_its_wall_not_through_it():
+    """The LIBERO dev trace (seed 1022): paths into the side of a bowl ended on its rim on
+    paper, so the grasp stage scored 0.8 while the hand pushed on the wall 8.5 cm out. With a
+    radius, points outside it must keep `height` above the centre."""
+    bowl = torch.tensor([0.0, 0.0, 0.03])
+    kw = dict(height=0.05, scale=0.02, radius=0.06, inner=0.036)
+    rim = [0.045, 0.0, 0.03]  # the end: on the rim, at the centre's height
+    through = line([0.15, 0.0, 0.03], rim)  # level, into the wall
+    over = torch.cat([line([0.15, 0.0, 0.10], [0.05, 0.0, 0.09], n=9),
+                      line([0.045, 0.0, 0.08], rim, n=8)], dim=1)  # over the wall, then down
+    r_over, r_through = (P.approach_from_above(x, bowl, **kw).item() for x in (over, through))
+    assert r_over > 0.7 and r_through < 0.25 and r_over > 4 * r_through
+    # a small object (no radius) keeps the old rule: not below its height before the end
+    cube = torch.tensor([0.0, 0.0, 0.02])
+    level = line([0.05, 0.0, 0.02], [0.0, 0.0, 0.02])
+    assert P.approach_from_above(level, cube, height=0.05, scale=0.02).item() > 0.3
+
+
 def test_gripper_smoothness_and_combinators():
     closed, opened = torch.tensor([[-1.0, 1.0]]), torch.tensor([[1.0, -1.0]])
     assert P.gripper_closed_at_end(closed).item() > 0.99 > P.gripper_closed_at_end(opened).item()

@@ -73,13 +73,18 @@ def _ring(flat: Tensor, inner: float, radius: float) -> Tensor:
     return torch.relu(flat - radius) + torch.relu(inner - flat)
 
 
+WALL_M = 0.06  # how far beyond a wide object's radius its wall is kept clear of from above
+
+
 def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
                         scale: float = 0.05, radius: float = 0.0, inner: float = 0.0) -> Tensor:
     """End at p, arriving from above: the path's last half keeps within the cylinder over p
     and does not dip below p's height before the end. `radius` (metres): anywhere within that
     horizontal distance of p counts as p (a wide object, a bowl, is taken by its rim, wherever
     the policy's own grasp puts the hand); 0 = p itself. `inner` (metres, < radius): the end
-    must also be at least that far out (a rim, not the middle, where the fingers hold nothing)."""
+    must also be at least that far out (a rim, not the middle, where the fingers hold nothing);
+    with a radius, the path crosses the rim from above: outside it the hand keeps `height` over
+    p, so it does not push into the object's side wall."""
     k = path.shape[1] // 2
     tail = path[:, k:]
     lateral = torch.relu(torch.linalg.vector_norm(tail[..., :2] - p[:2], dim=-1) - radius
@@ -92,6 +97,17 @@ def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
         end = reach(path, p, scale)
     over = above_plane(tail[:, :-1], float(p[2]) - 0.01, margin=0.01) if tail.shape[1] > 1 \
         else torch.ones_like(end)
+    if radius > 0 and path.shape[1] > 2:
+        # a wide object is entered over its wall: every point before the end that lies just
+        # outside the radius (up to WALL_M beyond it) keeps `height` above p, so the hand
+        # descends only within the rim (a path into the side of a bowl reached it on paper
+        # and never in fact)
+        mid = path[:, 1:-1]
+        flat = torch.linalg.vector_norm(mid[..., :2] - p[:2], dim=-1)
+        near = torch.sigmoid((flat - radius) / 0.005) * torch.sigmoid(
+            (radius + WALL_M - flat) / 0.005)
+        clear = torch.sigmoid((mid[..., 2] - float(p[2]) - height + 0.01) / 0.01)
+        over = over * torch.amin(1.0 - near * (1.0 - clear), dim=1)
     return soft_and(end, closeness(lateral, scale + height), over)
 
 
