@@ -24,7 +24,7 @@ def test_episode_with_grounded_keypoints():
                            [r["reward"] for r in state["trace"]], atol=0, rtol=0)
 
 
-def test_eval_cli_takes_keypoints_and_refuses_grounding_off_the_tabletop(tmp_path, capsys):
+def test_eval_cli_grounds_keypoints_on_the_tabletop_and_meta_world(tmp_path, capsys):
     import json
 
     from vls.cli import main
@@ -35,6 +35,37 @@ def test_eval_cli_takes_keypoints_and_refuses_grounding_off_the_tabletop(tmp_pat
     line = json.loads((tmp_path / "episodes.jsonl").read_text().splitlines()[0])
     assert line["keypoints"] == "grounding" and line["grounding_ms"]
     capsys.readouterr()
+    # Meta-World grounds too (the default): the puck from its views, the goal it observes
     assert main(["eval", "--suite", "metaworld", "--tasks", "reach", "--methods", "vls",
-                 "--keypoints", "grounding", "--out", str(tmp_path / "mw")]) != 0
-    assert "tabletop" in capsys.readouterr().err
+                 "--episodes", "1", "--max-steps", "8", "--out", str(tmp_path / "mw"),
+                 "--json"]) == 0
+    line = json.loads((tmp_path / "mw" / "episodes.jsonl").read_text().splitlines()[0])
+    assert line["keypoint_source"] == "grounding" and line["program_error"] is None
+    capsys.readouterr()
+
+
+def test_meta_world_grounding_labels_each_task_s_object_and_lists_the_observed_goal():
+    """Every Meta-World task grounds the object its program reads, within a few centimetres of
+    the point its observation carries; the goal (an invisible site, in the policy's input) is
+    an anchor, exactly the observed point."""
+    import numpy as np
+
+    from vls.control import StateKeypoints
+    from vls.envs.metaworld import TASKS, MetaWorldEnv
+    from vls.evaluation.grounding import keypoint_source
+
+    for name in ("drawer-open", "button-press", "push"):
+        env = MetaWorldEnv(name, ood="position")
+        try:
+            env.reset(seed=1000)
+            source, cams = keypoint_source(env, "metaworld", "grounding")
+            grounded = {k.label: np.array(k.xyz) for k in source.table()}
+            cams.close()
+            state = {k.label: np.array(k.xyz) for k in StateKeypoints(env).table()}
+        finally:
+            env.close()
+        assert set(state) <= set(grounded), name
+        for label, xyz in state.items():
+            err = np.linalg.norm(grounded[label] - xyz)
+            assert err < (1e-9 if label == "goal" else 0.05), (name, label, err)
+        assert ("goal" in grounded) == TASKS[name].has_goal

@@ -133,5 +133,5 @@ def test_ground_cli_writes_keypoints_and_images(tmp_path, capsys):
     assert len(parse_keypoints(saved["keypoints"])) == len(saved["detail"])
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
         f"annotated_{v}.png" for v in sorted(GROUNDING_CAMERAS)]
-    assert main(["ground", "--suite", "metaworld", "--out", str(tmp_path)]) == 2
+    assert main(["ground", "--suite", "calvin", "--out", str(tmp_path)]) == 2
     assert main(["ground", "--segmenter", "magic", "--out", str(tmp_path)]) == 1

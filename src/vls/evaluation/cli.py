@@ -31,10 +31,10 @@ VLM_HELP = ("who writes the reward programs and decides stages: offline (the com
 
 
 def default_keypoints(suite: str) -> str:
-    """The protocol's keypoints: grounded from the suite's RGB-D views where the suite has
-    calibrated cameras with segmentation (tabletop, LIBERO); Meta-World has none here, so its
-    steered methods read the simulator's scene points, labelled `oracle` in records and reports."""
-    return "state" if suite == "metaworld" else "grounding"
+    """The protocol's keypoints: grounded from the suite's calibrated RGB-D views (every suite
+    has them: tabletop, Meta-World, LIBERO); `--keypoints state` (the simulator's scene points)
+    is for diagnosis, labelled `oracle` in records and reports."""
+    return "grounding"
 
 
 def _specs(args: argparse.Namespace, methods: list[str]):
@@ -50,8 +50,6 @@ def _specs(args: argparse.Namespace, methods: list[str]):
         raise ValueError(f"--ood {args.ood!r} is not available for {args.suite}; known: "
                          f"{list(suite.ood_kinds)}")
     keypoints = getattr(args, "keypoints", None) or default_keypoints(args.suite)
-    if keypoints == "grounding" and args.suite == "metaworld":
-        raise ValueError("--keypoints grounding is available on the tabletop and LIBERO suites")
     policy = args.policy or DEFAULT_POLICY[args.suite]
     specs = []
     for t in tasks:
@@ -210,9 +208,8 @@ def add_parsers(sub: argparse._SubParsersAction, positive, non_negative) -> None
     ev.add_argument("--vlm", default="offline", help=VLM_HELP)
     ev.add_argument("--keypoints", choices=("state", "grounding"), default=None,
                     help="the steered methods' keypoints: grounded from the RGB-D cameras at the "
-                         "start and tracked per chunk (the default on tabletop and LIBERO), or "
-                         "the simulator's scene points (`state`, labelled oracle; Meta-World's "
-                         "default: it has no grounding cameras)")
+                         "start and tracked per chunk (the default), or the simulator's scene "
+                         "points (`state`, for diagnosis: labelled oracle)")
     ev.add_argument("--video", action="store_true",
                     help="also write one video per method and task, stage and reward drawn on it")
     ev.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -1,5 +1,6 @@
-"""`vls ground` and `vls bench grounding`: ground a tabletop or LIBERO scene and measure it
-against the simulator's ground truth (`vls.envs.tabletop.grounding`, `vls.envs.libero.grounding`:
+"""`vls ground` and `vls bench grounding`: ground a tabletop, Meta-World or LIBERO scene and
+measure it against the simulator's ground truth (`vls.envs.tabletop.grounding`,
+`vls.envs.metaworld_grounding`, `vls.envs.libero.grounding`:
 object labels, calibrated frames, exact centres and surfaces).
 
 Errors per object (metres): `center_error_m`, the object's centre keypoint to the centre of its
@@ -31,8 +32,12 @@ def scene_module(suite: str) -> Any:
         from vls.envs.libero import grounding as lg
 
         return lg
-    raise GroundingError(f"grounding is available for --suite tabletop and the LIBERO suites, "
-                         f"not {suite!r}")
+    if suite == "metaworld":
+        from vls.envs import metaworld_grounding as mg
+
+        return mg
+    raise GroundingError(f"grounding is available for --suite tabletop, metaworld and the "
+                         f"LIBERO suites, not {suite!r}")
 
 
 def make_grounder(env: Any, segmenter: str = "simulator", features: str = "color",
@@ -92,13 +97,17 @@ def measure(env: Any, grounding: Any, labels: list[str], suite: str = "tabletop"
 def ground_scene(seed: int, ood: str, task: str | None = None, segmenter: str = "simulator",
                  features: str = "color", out: str | Path | None = None,
                  boxes: str = "simulator", suite: str = "tabletop") -> dict[str, Any]:
-    """Ground one scene of `suite` (`task`: default open-drawer on the tabletop, the suite's
-    first task on LIBERO) after `reset(seed)`."""
+    """Ground one scene of `suite` (`task`: default open-drawer on the tabletop, drawer-open on
+    Meta-World, the suite's first task on LIBERO) after `reset(seed)`."""
     scene_module(suite)  # a clear error for a suite without grounding
     if suite == "tabletop":
         from vls.envs.tabletop.env import GROUNDING_CAMERAS, TabletopEnv
 
         env, names = TabletopEnv(task or "open-drawer", ood), GROUNDING_CAMERAS
+    elif suite == "metaworld":
+        from vls.envs.metaworld import CAMERAS, MetaWorldEnv
+
+        env, names = MetaWorldEnv(task or "drawer-open", ood), CAMERAS
     else:
         from vls.envs.libero.env import CAMERAS, LiberoEnv
         from vls.envs.libero.tasks import suite_tasks
@@ -213,9 +222,11 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub: Any, bench_sub: Any, positive: Any, non_negative: Any) -> None:
-    g = sub.add_parser("ground", help="ground a tabletop or LIBERO scene into 3D keypoints")
+    g = sub.add_parser("ground",
+                       help="ground a tabletop, Meta-World or LIBERO scene into 3D keypoints")
     g.add_argument("--suite", default="tabletop",
-                   help="tabletop | libero-spatial | libero-object | libero-goal | libero-10")
+                   help="tabletop | metaworld | libero-spatial | libero-object | libero-goal | "
+                        "libero-10")
     g.add_argument("--seed", type=non_negative, default=0)
     g.add_argument("--ood", default="none")
     g.add_argument("--task", default=None, help="the task whose layout is sampled (default: "
@@ -254,9 +265,11 @@ def keypoint_source(env: Any, suite: str, kind: str = "state",
         from vls.envs.tabletop.env import GROUNDING_CAMERAS as cameras
     elif suite.startswith("libero-"):
         from vls.envs.libero.env import CAMERAS as cameras  # agentview and the wrist
+    elif suite == "metaworld":
+        from vls.envs.metaworld import CAMERAS as cameras  # corner2 and topview
     else:
-        raise ValueError("--keypoints grounding is available on the tabletop and LIBERO suites "
-                         "(their object labels and calibrated cameras); use --keypoints state")
+        raise ValueError(f"--keypoints grounding is not available on {suite!r} (no object "
+                         "labels and calibrated cameras); use --keypoints state")
     sm = scene_module(suite)
     cams = env.cameras(cameras)
     anchors = sm.anchors(env) if hasattr(sm, "anchors") else None
