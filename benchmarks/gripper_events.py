@@ -61,7 +61,7 @@ def detector(config) -> object:
 
     c = VLSController.__new__(VLSController)
     c.config, c.grip_closed, c.held, c.closed_steps, c.close_pending = config, False, None, 0, False
-    c.executed, c.state, c.closes_judged = [], None, 0
+    c.executed, c.state, c.closes_judged, c._last_seen = [], None, 0, None
     return c
 
 

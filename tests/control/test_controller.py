@@ -174,9 +174,18 @@ def test_finger_signal_grasps_and_drops(ckpt):
     assert c.closes_judged == 2
     c.executed = [close]
     assert c._execution_events(pts.positions(), near) == []  # still held
-    c.state[:2] = (0.001, -0.001)  # slipped out: the fingers closed on nothing
+    # the fingers shut further on a thin rim, but the object moves with the hand: still held
+    c.state[:2] = (0.001, -0.001)
     c.executed = [close]
-    assert c._execution_events(pts.positions(), near) == [Event.DROPPED] and c.held is None
+    pts.xyz = pts.xyz + torch.tensor([0.0, 0.0, 0.05])
+    assert c._execution_events(pts.positions(), near + torch.tensor([0.0, 0.0, 0.05])) == []
+    assert c.held == 0
+    # the hand moved on and the keypoint stayed (still within drop_distance): slipped out, the
+    # fingers closed on nothing
+    c.executed = [close]
+    assert c._execution_events(pts.positions(), near + torch.tensor([0.02, 0.0, 0.05])) == [
+        Event.DROPPED] and c.held is None
+    pts.xyz = torch.tensor([[0.0, 0.6, 0.02]])
     # without the finger signal the same 6 cm close is no grasp at the default distance
     plain = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt))
     plain.begin(program, pts)

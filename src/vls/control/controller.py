@@ -64,6 +64,11 @@ class ControllerConfig:
     # without finger joints in their state).
     finger_gap: tuple[int, int] | None = None
     hold_gap: float = 0.008  # m
+    # The other signal a robot has of what it holds: the tracked keypoint moving with the hand.
+    # While the hand moved at least `follow_m` since the last chunk and the held keypoint moved
+    # with it (within half that), the object is held whatever the fingers say (a thin rim can
+    # let them shut below hold_gap), so the fingers alone do not make a drop.
+    follow_m: float = 0.01  # m
 
     def __post_init__(self) -> None:
         for k in ("lambda_max", "retry_gain", "max_boost", "grasp_distance", "drop_distance",
@@ -111,6 +116,7 @@ class VLSController(PolicyRunner):
         self.state: np.ndarray | None = None
         self.executed: list[np.ndarray] = []
         self.grip_closed, self.held = False, None
+        self._last_seen: tuple[Tensor, Tensor] | None = None  # (keypoints, hand) at the last chunk
         self.closed_steps, self.close_pending = 0, False  # the current close, not yet judged
         self.closes_judged = 0  # closes held grasp_settle steps and judged (grasp or not)
         self.strength = AdaptiveStrength(self.config.lambda_max, self.config.adaptive,
@@ -214,10 +220,25 @@ class VLSController(PolicyRunner):
                 self.held = near
                 events.append(Event.CLOSED)
         if self.held is not None and (float(dist[self.held]) > self.config.drop_distance
-                                      or (holding is False and self.grip_closed)):
+                                      or (holding is False and self.grip_closed
+                                          and not self._follows(kp, hand))):
             self.held = None
             events.append(Event.DROPPED)
+        self._last_seen = (kp.clone(), hand.clone())
         return events
+
+    def _follows(self, kp: Tensor, hand: Tensor) -> bool:
+        """Whether the held keypoint moved with the hand since the last chunk (the hand having
+        moved at least `follow_m`)."""
+        if self._last_seen is None or self.held is None:
+            return False
+        last_kp, last_hand = self._last_seen
+        moved = hand - last_hand
+        step = float(torch.linalg.vector_norm(moved))
+        if step < self.config.follow_m:
+            return False
+        lag = float(torch.linalg.vector_norm((kp[self.held] - last_kp[self.held]) - moved))
+        return lag < 0.5 * step
 
     def _fingers_blocked(self) -> bool | None:
         """Whether the fingers stand apart (something between them), from the state's finger
