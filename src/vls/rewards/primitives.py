@@ -73,9 +73,6 @@ def _ring(flat: Tensor, inner: float, radius: float) -> Tensor:
     return torch.relu(flat - radius) + torch.relu(inner - flat)
 
 
-WALL_M = 0.06  # how far beyond a wide object's radius its wall is kept clear of from above
-
-
 def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
                         scale: float = 0.05, radius: float = 0.0, inner: float = 0.0) -> Tensor:
     """End at p, arriving from above: the path's last half keeps within the cylinder over p
@@ -98,14 +95,14 @@ def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
     over = above_plane(tail[:, :-1], float(p[2]) - 0.01, margin=0.01) if tail.shape[1] > 1 \
         else torch.ones_like(end)
     if radius > 0 and path.shape[1] > 2:
-        # a wide object is entered over its wall: every point before the end that lies just
-        # outside the radius (up to WALL_M beyond it) keeps `height` above p, so the hand
-        # descends only within the rim (a path into the side of a bowl reached it on paper
-        # and never in fact)
+        # a wide object is entered over its wall: every point before the end that lies
+        # outside the radius keeps `height` above p, so the hand descends only within the rim
+        # (a path into the side of a bowl reached it on paper and never in fact). Only points
+        # just outside it (a band of 6 cm) were tried first: the hand then came in low from
+        # 12 cm out and stuck there (LIBERO dev seed 1022), where this rule brought it over
         mid = path[:, 1:-1]
         flat = torch.linalg.vector_norm(mid[..., :2] - p[:2], dim=-1)
-        near = torch.sigmoid((flat - radius) / 0.005) * torch.sigmoid(
-            (radius + WALL_M - flat) / 0.005)
+        near = torch.sigmoid((flat - radius) / 0.005)
         clear = torch.sigmoid((mid[..., 2] - float(p[2]) - height + 0.01) / 0.01)
         over = over * torch.amin(1.0 - near * (1.0 - clear), dim=1)
     return soft_and(end, closeness(lateral, scale + height), over)
