@@ -2,7 +2,7 @@
 
 `StateKeypoints` reads the simulator state (`env.scene_points()`: label -> xyz metres) and tracks
 each keypoint by its label, so rewards follow objects that move. `GroundedKeypoints` grounds them
-from RGB-D views (masks, features, back-projection, clustering) and re-grounds them per chunk.
+from RGB-D views (masks, features, back-projection, clustering) and tracks them per chunk.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ class StateKeypoints:
 
 
 class GroundedKeypoints:
-    """Keypoints grounded from RGB-D views (`vls.grounding`), re-grounded every chunk.
+    """Keypoints grounded from RGB-D views (`vls.grounding`), tracked every chunk.
 
     `views()` returns the current calibrated frames (e.g. the simulator's cameras); `labels` the
     objects to ground (None: whatever the segmenter finds). `table()` grounds and returns the

@@ -253,7 +253,7 @@ def keypoint_source(env: Any, suite: str, kind: str = "state",
                     kinds: tuple[str, ...] = ("centre",)) -> tuple[Any, Any]:
     """The controller's keypoints for an episode: `state` (the simulator's scene points) or
     `grounding` (RGB-D views of the grounding cameras, simulator masks, colour features,
-    re-grounded every chunk; `kinds`: which grounded keypoints the table lists). Returns
+    tracked every chunk; `kinds`: which grounded keypoints the table lists). Returns
     `(source, cameras or None)`; close the cameras after."""
     from vls.control.keypoints import GroundedKeypoints, StateKeypoints
 

@@ -85,7 +85,7 @@ class ServerGrounding:
     """Keypoints grounded on the server from the RGB-D views each observation carries, as
     `GroundedKeypoints` grounds them in-process (`vls eval --keypoints grounding`): simulator-style
     segmentation ids with their labels (real cameras: SAM in the robot's stack, or here behind
-    the same Segmenter interface), colour features, re-grounded every chunk.
+    the same Segmenter interface), colour features, tracked every chunk.
 
     The same grounder calls in the same order as in-process (ground, then one track per chunk
     on that chunk's views), but each track runs when its views arrive (`update`), so a failure
