@@ -194,6 +194,9 @@ def test_finger_signal_grasps_and_drops(ckpt):
     assert plain._execution_events(pts.positions(), near) == []
     with pytest.raises(ValueError, match="finger_gap"):
         replace(cfg, finger_gap=(7,))
+    for field in ("follow_m", "hold_gap"):  # a config from a user's file: a clear error
+        with pytest.raises(ValueError, match=field):
+            replace(cfg, **{field: float("nan")})
 
 
 def test_libero_methods_read_the_fingers():

@@ -72,7 +72,7 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         for k in ("lambda_max", "retry_gain", "max_boost", "grasp_distance", "drop_distance",
-                  "base_floor"):
+                  "base_floor", "hold_gap", "follow_m"):
             v = getattr(self, k)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
