@@ -21,10 +21,11 @@ DEV_SEED, TEST_SEED = 1000, 2000
 # benchmark, and the demo says so.
 DEMO_TASKS = "open-drawer,lever-down,push-pink-right,lift-red"
 DEMO_METHODS = ("base", "no-prior", "vls")  # no-prior: the validity control (DESIGN.md)
-# the full table the demo's figures are to be read against (BENCHMARKS.md, tabletop `position`,
-# all 16 tasks, 20 seeds each, commit eaca805, keypoints from the simulator: oracle)
-FULL_TABLE = ("full tabletop `position` table (16 tasks x 20 seeds, commit eaca805, oracle "
-              "keypoints): vls 77 %, no-prior 54 %, itps 35 %, base 0 %")
+# the full table the demo's figures are to be read against (BENCHMARKS.md, tabletop `position`
+# under the evaluation protocol: all 16 tasks, test seeds 2000-2009, commit a9e11d2, grounded
+# keypoints)
+FULL_TABLE = ("full tabletop `position` table (16 tasks x 10 test seeds, commit a9e11d2, "
+              "grounded keypoints): vls 79 %, no-prior 57 %, itps 28 %, dynaguide 1 %, base 0 %")
 VLM_HELP = ("who writes the reward programs and decides stages: offline (the compiler) | "
             "openai:MODEL | anthropic:MODEL | openai-compatible:BASE_URL,MODEL | replay:DIR "
             "(DIR: an earlier run's OUT/vlm-cache); requests are cached in OUT/vlm-cache")
