@@ -207,8 +207,8 @@ def test_vls_ground_wiring_grounds_a_libero_view(env):
     assert report["objects"]["akita black bowl 1"]["keypoints"] > 0
     assert report["objects"]["akita black bowl 1"]["center_error_m"] < 0.02
     assert report["median_center_error_m"] < 0.02
-    with pytest.raises(GroundingError, match="tabletop and the LIBERO suites"):
-        scene_module("metaworld")
+    with pytest.raises(GroundingError, match="tabletop, metaworld and the LIBERO suites"):
+        scene_module("calvin")
 
 
 def test_scene_points_and_grounded_keypoints_for_the_controller(env):
