@@ -100,3 +100,14 @@ def bounding_box(model: Any, data: Any, geoms: list[int]) -> tuple[np.ndarray, n
         pts.append(corners @ data.geom_xmat[g].reshape(3, 3).T + data.geom_xpos[g])
     allp = np.concatenate(pts)
     return allp.min(0), allp.max(0)
+
+
+def labelled_truth(env: Any, labels: dict[int, str], label: str) -> tuple[np.ndarray, Any]:
+    """Ground truth of the object whose geoms `labels` (geom id -> label) name `label`: its
+    reference centre (the centre of those geoms' bounding box, metres) and a function
+    `points [N, 3] -> [N]` distance to their surface. The suites' `ground_truth`."""
+    geoms = [g for g, lab in labels.items() if lab == label]
+    if not geoms:
+        raise KeyError(f"no object labelled {label!r}")
+    lo, hi = bounding_box(env.model, env.data, geoms)
+    return 0.5 * (lo + hi), lambda p: surface_distance(env.model, env.data, geoms, p)

@@ -17,9 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from vls.envs.geometry import bounding_box, surface_distance
-from vls.envs.rendering import Cameras
-from vls.grounding.camera import RGBDFrame
+from vls.envs.geometry import labelled_truth
+from vls.envs.tabletop.grounding import frames  # noqa: F401  (any MuJoCo env's calibrated views)
 
 CAPSULE, CYLINDER = 3, 5
 _BODIES = {  # body name -> (geom name, geom type) -> label
@@ -60,17 +59,7 @@ def anchors(env: Any) -> list[tuple[str, np.ndarray]]:
     return [("goal", np.asarray(env.env._target_pos, dtype=np.float64).copy())]
 
 
-def frames(env: Any, cameras: Cameras) -> list[RGBDFrame]:
-    """The cameras' views now, as grounding's calibrated RGB-D frames (with segmentation)."""
-    return [RGBDFrame(v.rgb, v.depth, v.intrinsics, v.cam_to_world, v.segmentation, v.name)
-            for v in cameras.render(env.data).values()]
-
-
 def ground_truth(env: Any, label: str) -> tuple[np.ndarray, Any]:
     """The object's reference centre (centre of its geoms' bounding box, metres) and a function
     `points [N, 3] -> [N]` distance to its surface."""
-    geoms = [g for g, lab in object_labels(env).items() if lab == label]
-    if not geoms:
-        raise KeyError(f"no object labelled {label!r}")
-    lo, hi = bounding_box(env.model, env.data, geoms)
-    return 0.5 * (lo + hi), lambda p: surface_distance(env.model, env.data, geoms, p)
+    return labelled_truth(env, object_labels(env), label)

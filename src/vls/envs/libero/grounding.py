@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from vls.envs.geometry import bounding_box, surface_distance
+from vls.envs.geometry import labelled_truth
 from vls.envs.rendering import Cameras
 from vls.grounding.camera import RGBDFrame
 
@@ -68,8 +68,4 @@ def frames(env: Any, cameras: Cameras) -> list[RGBDFrame]:
 def ground_truth(env: Any, name: str) -> tuple[np.ndarray, Any]:
     """The object's reference centre (centre of its visual geoms' bounding box, metres) and a
     function `points [N, 3] -> [N]` distance to their surface."""
-    geoms = [g for g, lab in object_labels(env).items() if lab == name]
-    if not geoms:
-        raise KeyError(f"no object labelled {name!r}")
-    lo, hi = bounding_box(env.model, env.data, geoms)
-    return 0.5 * (lo + hi), lambda p: surface_distance(env.model, env.data, geoms, p)
+    return labelled_truth(env, object_labels(env), name)
