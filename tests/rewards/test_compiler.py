@@ -82,9 +82,9 @@ def path_to(xyz, start=(0.0, 0.45, 0.2), n=17):
     return ((1 - w) * torch.tensor(start) + w * torch.tensor(xyz))[None]
 
 
-def score(program, stage, path):
+def score(program, stage, path, grip=0.0):
     fn = program.stage_function(stage)
-    return float(fn(path, program.keypoint_tensor(), torch.zeros(1, path.shape[1] - 1)))
+    return float(fn(path, program.keypoint_tensor(), torch.full((1, path.shape[1] - 1), grip)))
 
 
 def above(p, h=0.1):
@@ -126,6 +126,18 @@ def test_direction_and_parts_score_the_right_motion():
     plate, bowl = SCENE[8].xyz, SCENE[9].xyz
     assert score(place, 2, path_to((plate[0], plate[1], 0.03))) > score(
         place, 2, path_to((bowl[0], bowl[1], 0.03)))
+
+
+
+def test_a_carry_ends_over_the_target_at_any_carrying_height_and_the_place_releases_there():
+    place = compile_instruction("put the red cube on the plate", SCENE)
+    plate, bowl = SCENE[8].xyz, SCENE[9].xyz
+    for dz in (0.06, 0.10, 0.20):  # however high the policy carries it, over the plate
+        assert score(place, 1, path_to(above(plate, dz)), grip=1.0) > 0.95
+    assert score(place, 1, path_to(above(bowl, 0.10)), grip=1.0) < 0.5
+    assert score(place, 1, path_to(above(plate, 0.06)), grip=-1.0) < 0.5  # let go on the way
+    down = path_to(above(plate, 0.03), start=above(plate, 0.15))
+    assert score(place, 2, down, grip=-1.0) > score(place, 2, down, grip=1.0) + 0.1
 
 
 @pytest.mark.parametrize("instruction, reason", [

@@ -1,3 +1,5 @@
+import math
+
 import pytest
 import torch
 
@@ -122,7 +124,8 @@ def test_every_primitive_is_batched_bounded_and_differentiable():
     grip = torch.randn(5, 8)
     p, q = torch.tensor([0.05, 0.0, 0.0]), torch.tensor([0.2, 0.1, 0.3])
     rewards = [P.reach(path, p), P.touch(path, p), P.reach_then_hold(path, p),
-               P.above_plane(path, -0.1), P.approach_from_above(path, p), P.inside_box(path, -q, q),
+               P.above_plane(path, -0.1), P.approach_from_above(path, p), P.over(path, p),
+               P.inside_box(path, -q, q),
                P.away_from(path, p), P.move_along(path, q, 0.05), P.smoothness(path),
                P.soft_and(P.reach(path, p), P.touch(path, q)), P.soft_or(P.reach(path, q)),
                P.closeness(P.dist_mean(path, p)), P.squash(P.dist_min(path, q))]
@@ -133,7 +136,8 @@ def test_every_primitive_is_batched_bounded_and_differentiable():
     (g,) = torch.autograd.grad(P.gripper_closes_at(path, grip, p).sum(), path)
     assert torch.isfinite(g).all()
     for r in (P.gripper_closed_at_end(grip), P.gripper_open_at_end(grip),
-              P.gripper_held_closed(grip), P.gripper_closes_at(path, grip, p)):
+              P.gripper_held_closed(grip), P.gripper_closes_at(path, grip, p),
+              P.gripper_shuts_there(path, grip, p), P.gripper_opens_there(path, grip, p)):
         assert r.shape == (5,) and ((r >= 0) & (r <= 1)).all()
 
 
@@ -148,3 +152,35 @@ def test_a_wide_objects_grasp_is_on_its_rim_not_its_middle():
     shut = lambda path: P.gripper_shuts_there(path, -torch.ones(1, 8), bowl, **ring).item()  # noqa
     assert shut(to_rim) < 0.8  # open at the rim: judged
     assert shut(to_middle) > 0.99  # in the middle: not where a close holds anything
+
+
+def test_over_is_anywhere_above_the_target_within_its_radius():
+    plate = torch.tensor([0.0, 0.0, 0.0])
+    r = lambda end: P.over(line([0.3, 0.0, 0.2], end, n=9), plate, radius=0.045,  # noqa
+                           height=0.05).item()
+    for end in ([0.0, 0.0, 0.07], [0.03, -0.02, 0.06], [0.0, 0.0, 0.25]):  # carried high or low
+        assert r(end) > 0.99
+    assert r([0.0, 0.0, 0.02]) == pytest.approx(math.exp(-1.0), abs=0.01)  # 3 cm too low
+    assert r([0.075, 0.0, 0.10]) == pytest.approx(math.exp(-1.0), abs=0.01)  # 3 cm outside
+    # a reach for the one point 10 cm over it scored the carry of the LIBERO trace (hand 7.3 cm
+    # up, 5 cm aside) at 0.31; `over` with a plate's radius counts it as over
+    held = [-0.035, 0.037, 0.073]
+    assert P.reach(line([0.3, 0.0, 0.2], held, n=9), torch.tensor([0.0, 0.0, 0.10])).item() < 0.35
+    assert P.over(line([0.3, 0.0, 0.2], held, n=9), plate, radius=0.06).item() > 0.99
+    path = line([0.3, 0.0, 0.2], [0.1, 0.0, 0.02], n=9).requires_grad_(True)
+    P.over(path, plate).sum().backward()
+    assert path.grad[0, -1, 0] < 0 and path.grad[0, -1, 2] > 0  # ascent: towards it and up
+
+
+def test_gripper_opens_there_asks_the_actions_over_the_target_to_open():
+    spot = torch.tensor([0.0, 0.0, 0.04])  # where a carried object is let go
+    down = line([0.0, 0.0, 0.15], [0.0, 0.0, 0.04], n=9)  # 8 actions, the last ones there
+    r = lambda path, grip: P.gripper_opens_there(path, grip, spot, radius=0.045,  # noqa
+                                                 height=0.03).item()
+    assert r(down, torch.tensor([[1.0] * 5 + [-1.0] * 3])) > 0.98  # opens once there
+    assert r(down, torch.ones(1, 8)) < 0.8  # held shut there: judged
+    away = line([0.3, 0.0, 0.15], [0.2, 0.0, 0.04], n=9)
+    assert r(away, torch.ones(1, 8)) > 0.99  # not over it: not judged
+    grip = torch.ones(1, 8).requires_grad_(True)
+    P.gripper_opens_there(down, grip, spot).sum().backward()
+    assert grip.grad[0, -1] < 0 and grip.grad[0, 0].abs() < 1e-6  # open there, not before

@@ -50,6 +50,10 @@ RIM_INNER = 0.6  # a wide object's rim: from 0.6 of its radius out
 # its keypoint on the far side (about a fist's half width), and passes over a hanging part (a
 # lever whose hinge is above its tip; its arm is about 20 cm long in the views) HIGH_M above it
 HOVER_M, BEHIND_M, HIGH_M = 0.05, 0.05, 0.25
+# A carried object is let go with the hand within OVER_M (metres, horizontally) of a small
+# target's keypoint and between 1 cm and 2 * RELEASE_M - 1 cm above it (a held object hangs
+# a few cm below the hand: the drop is a few cm)
+OVER_M, RELEASE_M = 0.03, 0.04
 DIAGONAL = 0.5 ** 0.5
 
 
@@ -231,6 +235,14 @@ def _grasp_radius(label: str) -> float:
     return max((r for noun, r in WIDE.items() if noun in _words(label)), default=0.0)
 
 
+def _over_radius(label: str) -> float:
+    """How far from a target's centre (metres, horizontally) a carried object may be let go:
+    within the inner part of a wide target (`WIDE`: the object, held by its rim, hangs up to
+    its own radius beyond the hand), OVER_M over anything else."""
+    wide = _grasp_radius(label)
+    return 0.5 * wide if wide > 0 else OVER_M
+
+
 def _plan(text: str, scene: _Scene) -> list[_Stage]:
     t = " ".join(text.lower().replace(",", " ").split())
     if re.search(r"\bdrawer\b", t) and not re.search(r"\b(?:put|place|drop|stack)\b", t):
@@ -252,13 +264,19 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
                      r"into|inside|in|at|to)\s+(?P<tgt>(?!the (?:left|right)\b).+)", t))
     if m:
         o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
-        above = f"{kp.format(g.id)} + {_vec((0, 0, 0.10))}"
+        target, r = kp.format(g.id), _over_radius(g.label)
+        release = f"{target} + {_vec((0, 0, RELEASE_M))}"
         return [_grasp(kp.format(o.id), _grasp_radius(o.label)),
-                _Stage("carry", f"soft_and(reach(traj, {above}), "
-                                f"above_plane(traj[:, 1:], {kp.format(g.id)}[2] + 0.02), "
-                                "gripper_held_closed(grip))"),
-                _Stage("place", f"reach(traj, {kp.format(g.id)} + {_vec((0, 0, 0.03))}, "
-                                "scale=0.03)", "open")]
+                # over the target at any height above HOVER_M: a reach for one point over it
+                # held the stage below its threshold while the policy carried the bowl 5-7 cm
+                # over the plate and let it go there (LIBERO dev seed 1021)
+                _Stage("carry", f"soft_and(over(traj, {target}, radius={r:.3f}, "
+                                f"height={HOVER_M}), above_plane(traj[:, 1:], {target}[2] + 0.02),"
+                                " gripper_held_closed(grip))"),
+                # down over it, and the gripper opens there (the stage ends with the release)
+                _Stage("place", f"soft_and(reach(traj, {target} + {_vec((0, 0, 0.03))}, "
+                                f"scale=0.03), gripper_opens_there(traj, grip, {release}, "
+                                f"radius={r:.3f}, height={RELEASE_M - 0.01:.2f}))", "open")]
 
     m = re.match(r"(?:push|slide|shove|move)\s+(?P<obj>.+?)\s+(?:to the\s+|towards? the\s+)?"
                  r"(?P<dir>left|right|forward|backward|back|away|toward|towards)(?:\s.*)?$", t)

@@ -108,6 +108,17 @@ def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
     return soft_and(end, closeness(lateral, scale + height), over)
 
 
+def over(path: Tensor, p: Tensor, radius: float = 0.03, height: float = 0.05,
+         scale: float = 0.03) -> Tensor:
+    """End over p: within `radius` metres of it horizontally and at least `height` above it,
+    at any height beyond (a carried object held over where it goes, however high the policy
+    carries it). exp(-d / scale), d the end point's distance outside that region."""
+    off = path[:, -1] - p
+    flat = torch.relu(torch.linalg.vector_norm(off[:, :2], dim=-1) - radius)
+    low = torch.relu(height - off[:, 2])
+    return closeness(torch.sqrt(flat ** 2 + low ** 2 + 1e-12), scale)
+
+
 def inside_box(path: Tensor, lo: Tensor, hi: Tensor, margin: float = 0.01) -> Tensor:
     """Every point stays inside the axis-aligned box [lo, hi] (soft)."""
     inside = torch.minimum(path - lo, hi - path).amin(dim=-1)  # [B, P] signed depth, metres
@@ -160,6 +171,22 @@ def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float
     return 1.0 - (far * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
 
 
+def _there(path: Tensor, p: Tensor, radius: float, height: float, margin: float,
+           inner: float) -> Tensor:
+    """`[B, T]` soft indicator that action t starts (at path[:, t]) within `radius` of p
+    horizontally, at least `inner` out, and within `height` of its height."""
+    start = path[:, :-1] - p  # [B, T, 3]
+    flat = torch.linalg.vector_norm(start[..., :2], dim=-1)
+    return torch.sigmoid((radius - flat) / margin) * torch.sigmoid((flat - inner) / margin) \
+        * torch.sigmoid((height - start[..., 2].abs()) / margin)
+
+
+def _left(there: Tensor, wrong: Tensor) -> Tensor:
+    """1 - half the share of the actions `there` whose gripper is `wrong` (fewer than one
+    action there: counted as one; a path never there is not judged)."""
+    return 1.0 - 0.5 * (there * wrong).sum(dim=1) / there.sum(dim=1).clamp_min(1.0)
+
+
 def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.06,
                         height: float = 0.02, margin: float = 0.005, inner: float = 0.0
                         ) -> Tensor:
@@ -171,16 +198,20 @@ def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0
     `gripper_open_until_near`). Judged at every step, not at the chunk's end: only the first
     `n_action_steps` of a chunk run before the next is planned, so a close asked for at the end
     would be put off chunk after chunk."""
-    start = path[:, :-1] - p  # [B, T, 3]
-    flat = torch.linalg.vector_norm(start[..., :2], dim=-1)
-    there = torch.sigmoid((radius - flat) / margin) * torch.sigmoid((flat - inner) / margin) \
-        * torch.sigmoid((height - start[..., 2].abs()) / margin)  # [B, T]
+    there = _there(path, p, radius, height, margin, inner)
     # how open, linear in the command (-1 open .. +1 closed): a sigmoid would be flat at the
     # policy's -1, and its gradient, beside the path's, too small to ever start the close
-    open_ = ((1.0 - grip) / 2.0).clamp(0.0, 1.0)  # [B, T]
-    # the share of the actions there left open (fewer than one action there: counted as one)
-    left_open = (there * open_).sum(dim=1) / there.sum(dim=1).clamp_min(1.0)
-    return 1.0 - 0.5 * left_open
+    return _left(there, ((1.0 - grip) / 2.0).clamp(0.0, 1.0))
+
+
+def gripper_opens_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.05,
+                        height: float = 0.03, margin: float = 0.005) -> Tensor:
+    """Where the hand is at p, the gripper opens: `gripper_shuts_there` for a release (every
+    action starting within `radius` of p horizontally and `height` of its height is asked to
+    open, linearly in the command). In [0.5, 1]; a path never there is not judged. A place
+    stage puts p where the carried object is let go, over the target."""
+    there = _there(path, p, radius, height, margin, 0.0)
+    return _left(there, ((1.0 + grip) / 2.0).clamp(0.0, 1.0))
 
 
 def gripper_closes_at(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.015,
@@ -218,7 +249,7 @@ def soft_or(*rewards: Tensor) -> Tensor:
 
 PRIMITIVES = {f.__name__: f for f in (
     dist_end, dist_min, dist_mean, closeness, squash, reach, touch, reach_then_hold, above_plane,
-    approach_from_above, inside_box, away_from, move_along, gripper_closed_at_end,
+    approach_from_above, over, inside_box, away_from, move_along, gripper_closed_at_end,
     gripper_open_at_end, gripper_held_closed, gripper_open_until_near, gripper_closes_at,
-    gripper_shuts_there,
+    gripper_shuts_there, gripper_opens_there,
     smoothness, soft_and, soft_or)}
