@@ -4,7 +4,9 @@
         --ood position --seed 1020 --method vls [--set lambda_max=14] [--json OUT]
 
 Prints per chunk: stage, the chosen chunk's reward R, lambda, events (gripper, trigger), the
-hand's distance to each keypoint the stage's reward reads, and the executed gripper command.
+hand's distance to each keypoint the stage's reward reads, the executed gripper command, and
+(`truth`, an oracle for diagnosis: never what a method reads) the hand's offset in cm from the
+true centre of the grasped object and of the stage's objects.
 `--set FIELD=VALUE` overrides a field of the suite (`vls.envs.suites.Suite`: lambda_max,
 hold_gap, grasp_distance, ...) for this run only: a dev knob, never a table setting. Use dev
 seeds (1000-1999).
@@ -41,18 +43,29 @@ def main() -> None:
     for item in args.set:
         k, v = item.split("=", 1)
         changes[k] = json.loads(v) if not re.fullmatch(r"[A-Za-z_-]+", v) else v
-    if changes:  # for_suite reads vls.envs.suites.get_suite at call time
-        original = suites.get_suite
+    envs: list = []  # the episode's env, for the oracle columns (diagnosis only)
+    original = suites.get_suite
 
-        def patched(name: str):
-            return dataclasses.replace(original(name), **changes)
+    def patched(name: str):  # for_suite reads vls.envs.suites.get_suite at call time
+        suite = dataclasses.replace(original(name), **changes)
+        make = suite.make_env
 
-        suites.get_suite = episode.get_suite = patched
+        def make_env(*a, **kw):
+            envs.append(make(*a, **kw))
+            return envs[-1]
+
+        return dataclasses.replace(suite, make_env=make_env)
+
+    suites.get_suite = episode.get_suite = patched
     programs: list = []
     begin, sample = episode.VLSController.begin, episode.VLSController.sample_chunk
 
     def traced_begin(self, program, source, **kw):
         programs.append(program)
+        # the grasp stages' objects: the first keypoint each "close" stage reads
+        self._grasped = [int(re.findall(r"kp\[(\d+)\]", st.source)[0])
+                         for st in program.stages if st.gripper == "close"
+                         and re.findall(r"kp\[(\d+)\]", st.source)]
         positions = source.positions
 
         def remember():
@@ -83,6 +96,13 @@ def main() -> None:
                                          for i in dict.fromkeys(ids)}
         if ids:  # hand - the first keypoint the stage reads, cm (x right, y away, z up)
             self.trace[-1]["offset_cm"] = [round(100 * float(v), 1) for v in hand - kp[ids[0]]]
+        if envs and hasattr(envs[-1], "scene_points"):  # the oracle: hand - the true centre
+            # of the objects named in the program's keypoint table (diagnosis only)
+            truth = dict(envs[-1].scene_points())
+            labels = [k.label for k in self.program.keypoints]
+            self.trace[-1]["truth_cm"] = {
+                i: [round(100 * float(v), 1) for v in hand - truth[labels[i]]]
+                for i in dict.fromkeys(self._grasped + ids) if labels[i] in truth}
         self.trace[-1]["grip"] = round(float(chunk[: self.cfg.n_action_steps, -1].mean()), 2)
         return chunk
 
@@ -102,6 +122,7 @@ def main() -> None:
               f" grip {row.get('grip', np.nan):5.2f} cm {row.get('distance_cm')}"
               f" off {row.get('offset_cm')} moved {row.get('moved_cm', np.nan):4.1f}"
               f" decode err {row.get('decode_err_cm', np.nan):4.1f}"
+              f" truth {row.get('truth_cm')}"
               f" {','.join(row.get('events', []))}")
     if args.json:
         with open(args.json, "w") as f:

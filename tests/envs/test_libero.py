@@ -251,7 +251,7 @@ def test_the_compiler_reads_a_libero_instruction_from_grounded_keypoints(env):
     program = compile_instruction(info["instruction"], table)  # "... between the plate and ..."
     labels = {k.id: k.label for k in table}
     grasp, place = program.stages[0].source, program.stages[-1].source
-    assert [s.name for s in program.stages] == ["grasp", "carry", "place"]
+    assert [s.name for s in program.stages] == ["grasp", "lift", "carry", "place"]
     assert f"kp[{next(i for i, lab in labels.items() if lab == 'akita black bowl 1')}]" in grasp
     assert f"kp[{next(i for i, lab in labels.items() if lab == 'plate 1')}]" in place
 

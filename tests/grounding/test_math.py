@@ -124,3 +124,20 @@ def test_tracking_follows_a_moved_object_and_marks_unseen_ones_stale():
         np.testing.assert_allclose(np.array(b.xyz) - a.xyz, shift, atol=3e-3)
     unseen = track(kps, [], cfg)
     assert all(k.stale for k in unseen) and [k.xyz for k in unseen] == [k.xyz for k in kps]
+
+
+def test_a_partly_hidden_object_that_did_not_move_keeps_its_keypoint():
+    pts, feats = box_cloud((0.0, 0.5, 0.02), half=(0.07, 0.07, 0.01))  # a plate
+    cfg = ProposalConfig(max_per_object=0)
+    kps = propose([ObjectCloud("plate", pts, feats)], cfg)
+    half = pts[pts[:, 0] > 0.0]  # its left half hidden behind a carried bowl
+    cloud = lambda p: [ObjectCloud("plate", p, np.zeros((len(p), 0)))]  # noqa: E731
+    memory: dict = {}
+    assert track(kps, cloud(pts), cfg, memory)[0].xyz == kps[0].xyz  # fully seen: no change
+    hidden = track(kps, cloud(half), cfg)[0].xyz  # no memory: the visible box's centre
+    assert hidden[0] - kps[0].xyz[0] > 0.03
+    assert track(kps, cloud(half), cfg, memory)[0].xyz == kps[0].xyz  # on its last cloud
+    shift = np.array([0.03, 0.0, 0.0])  # it moves: the keypoint follows, memory renewed
+    moved = track(kps, cloud(pts + shift), cfg, memory)[0]
+    np.testing.assert_allclose(np.array(moved.xyz) - kps[0].xyz, shift, atol=3e-3)
+    np.testing.assert_allclose(memory["plate"].mean(axis=0), (pts + shift).mean(axis=0), atol=1e-3)

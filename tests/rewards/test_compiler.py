@@ -36,11 +36,11 @@ CASES = {
     "push the blue cube towards the robot": (["get behind", "push"], 1),
     "push the red cube to the plate": (["grasp", "push"], 8),
     "slide the pink block onto the bowl": (["grasp", "push"], 9),
-    "put the red cube on the plate": (["grasp", "carry", "place"], 8),
-    "place the blue block in the bowl": (["grasp", "carry", "place"], 9),
-    "pick up the pink cube and put it on the plate": (["grasp", "carry", "place"], 8),
-    "stack the red cube on the blue cube": (["grasp", "carry", "place"], 1),
-    "take the blue cube and place it into the bowl": (["grasp", "carry", "place"], 9),
+    "put the red cube on the plate": (["grasp", "lift", "carry", "place"], 8),
+    "place the blue block in the bowl": (["grasp", "lift", "carry", "place"], 9),
+    "pick up the pink cube and put it on the plate": (["grasp", "lift", "carry", "place"], 8),
+    "stack the red cube on the blue cube": (["grasp", "lift", "carry", "place"], 1),
+    "take the blue cube and place it into the bowl": (["grasp", "lift", "carry", "place"], 9),
     "open the drawer": (["reach handle", "open"], None),
     "pull out the drawer": (["reach handle", "open"], None),
     "close the drawer": (["reach handle", "close"], None),
@@ -87,6 +87,14 @@ def score(program, stage, path, grip=0.0):
     return float(fn(path, program.keypoint_tensor(), torch.full((1, path.shape[1] - 1), grip)))
 
 
+def held_score(program, stage, path, grip=1.0, held=0):
+    """`score` with keypoint `held` in the hand (at the path's start), as tracking reports it."""
+    kp = program.keypoint_tensor()
+    kp[held] = path[0, 0]
+    fn = program.stage_function(stage)
+    return float(fn(path, kp, torch.full((1, path.shape[1] - 1), grip)))
+
+
 def above(p, h=0.1):
     return (p[0], p[1], p[2] + h)
 
@@ -124,20 +132,41 @@ def test_direction_and_parts_score_the_right_motion():
     assert score(closer, 1, push) > 0.9 > 0.1 > score(closer, 1, pull)
     place = compile_instruction("put the red cube on the plate", SCENE)
     plate, bowl = SCENE[8].xyz, SCENE[9].xyz
-    assert score(place, 2, path_to((plate[0], plate[1], 0.03))) > score(
-        place, 2, path_to((bowl[0], bowl[1], 0.03)))
+    assert held_score(place, 3, path_to((plate[0], plate[1], 0.03))) > held_score(
+        place, 3, path_to((bowl[0], bowl[1], 0.03)))
 
 
 
-def test_a_carry_ends_over_the_target_at_any_carrying_height_and_the_place_releases_there():
+def test_a_pick_and_place_lifts_carries_over_the_target_at_any_height_and_releases_there():
     place = compile_instruction("put the red cube on the plate", SCENE)
-    plate, bowl = SCENE[8].xyz, SCENE[9].xyz
-    for dz in (0.06, 0.10, 0.20):  # however high the policy carries it, over the plate
-        assert score(place, 1, path_to(above(plate, dz)), grip=1.0) > 0.95
-    assert score(place, 1, path_to(above(bowl, 0.10)), grip=1.0) < 0.5
-    assert score(place, 1, path_to(above(plate, 0.06)), grip=-1.0) < 0.5  # let go on the way
+    red, plate, bowl = SCENE[0].xyz, SCENE[8].xyz, SCENE[9].xyz
+    up = path_to(above(red, 0.12), start=red)
+    assert score(place, 1, up, grip=1.0) > 0.9  # lifted clear, still held
+    assert score(place, 1, path_to(shifted(red, dx=0.1), start=red), grip=1.0) < 0.3  # dragged
+    for dz in (0.08, 0.12, 0.20):  # however high the policy carries it, over the plate
+        assert held_score(place, 2, path_to(above(plate, dz), start=above(red))) > 0.9
+    assert held_score(place, 2, path_to(above(bowl, 0.10), start=above(red))) < 0.5
+    assert held_score(place, 2, path_to(above(plate, 0.08), start=above(red)), grip=-1.0) < 0.5
     down = path_to(above(plate, 0.03), start=above(plate, 0.15))
-    assert score(place, 2, down, grip=-1.0) > score(place, 2, down, grip=1.0) + 0.1
+    assert held_score(place, 3, down, grip=-1.0) > held_score(place, 3, down, grip=1.0) + 0.1
+
+
+def test_carry_and_place_steer_the_held_object_not_the_hand():
+    """The held object's path is the hand's shifted by where the object is against the hand
+    now (its tracked keypoint): a cube held 5 cm beside the hand is brought over the plate."""
+    side = (0.05, 0.0, 0.0)  # the cube hangs 5 cm to the hand's right
+    scene = [Keypoint(k.id, k.label, tuple(a + b for a, b in zip(k.xyz, side, strict=True))
+                      if k.id == 0 else k.xyz) for k in SCENE]
+    place = compile_instruction("put the red cube on the plate", scene)
+    plate = SCENE[8].xyz
+    start = above(SCENE[0].xyz)  # the hand over the cube's old place ...
+    hand_over = path_to(above(plate), start=start)
+    object_over = path_to(above(shifted(plate, dx=-0.05)), start=start)
+    kp = place.keypoint_tensor()
+    kp[0] = torch.tensor(start) + torch.tensor(side)  # ... and the cube 5 cm beside it
+    fn = place.stage_function(2)
+    grip = torch.ones(1, hand_over.shape[1] - 1)
+    assert float(fn(object_over, kp, grip)) > 0.9 and float(fn(hand_over, kp, grip)) < 0.75
 
 
 @pytest.mark.parametrize("instruction, reason", [
@@ -233,8 +262,21 @@ OVER_BOX = [*LIBERO[:2], Keypoint(2, "akita black bowl 2", (0.07, 0.05, 0.95)), 
 ])
 def test_libero_relations_pick_the_meant_bowl(instruction, scene, bowl):
     program = compile_instruction(instruction, scene)
-    assert [s.name for s in program.stages] == ["grasp", "carry", "place"]
+    assert [s.name for s in program.stages] == ["grasp", "lift", "carry", "place"]
     assert f"kp[{bowl}]" in program.stages[0].source and "kp[5]" in program.stages[-1].source
+
+
+def test_a_rim_grasp_takes_the_robot_s_closing_axis():
+    text = "pick the akita black bowl next to the ramekin and place it on the plate"
+    grasp = compile_instruction(text, LIBERO, closing_axis=(0.0, 1.0)).stages[0].source
+    assert grasp.count("axis=torch.tensor([0.000, 1.000])") == 3  # approach, open, close
+    assert "gripper_open_elsewhere" in grasp and "gripper_open_until_near" not in grasp
+    assert "axis" not in compile_instruction(text, LIBERO).stages[0].source
+    cube = compile_instruction("lift the red cube", SCENE, closing_axis=(1.0, 0.0))
+    assert "axis" not in cube.stages[0].source  # a narrow object is taken at its centre
+    for bad in ((0.0, 0.0), (1.0,), (float("nan"), 1.0)):
+        with pytest.raises(CompileError, match="closing_axis"):
+            compile_instruction(text, LIBERO, closing_axis=bad)
 
 
 def test_relations_without_a_candidate_are_clear_errors():

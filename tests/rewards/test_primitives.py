@@ -184,3 +184,38 @@ def test_gripper_opens_there_asks_the_actions_over_the_target_to_open():
     grip = torch.ones(1, 8).requires_grad_(True)
     P.gripper_opens_there(down, grip, spot).sum().backward()
     assert grip.grad[0, -1] < 0 and grip.grad[0, 0].abs() < 1e-6  # open there, not before
+
+
+def test_rise_to_pulls_up_from_far_below():
+    low = line([0.0, 0.0, 0.0], [0.0, 0.0, 0.02], n=9).requires_grad_(True)
+    assert P.rise_to(low, 0.05).item() == pytest.approx(math.exp(-1.0), abs=1e-4)  # 3 cm short
+    assert P.rise_to(line([0.0, 0.0, 0.0], [0.0, 0.0, 0.2], n=9), 0.05).item() == 1.0
+    P.rise_to(low, 0.10).sum().backward()  # 8 cm below: a sigmoid plane would be flat here
+    assert low.grad[0, -1, 2] > 1.0 and (low.grad[0, :-1] == 0).all()
+
+
+def test_a_rim_is_taken_where_the_fingers_close_across_its_wall():
+    bowl, y = torch.tensor([0.0, 0.0, 0.0]), torch.tensor([0.0, 1.0])  # fingers close along y
+    ring = {"radius": 0.06, "inner": 0.036}
+    at_y = line([0.0, 0.045, 0.10], [0.0, -0.045, 0.0], n=9)  # the rim at -y: across the wall
+    at_x = line([0.045, 0.0, 0.10], [0.045, 0.0, 0.0], n=9)  # at +x: the fingers along it
+    reward = lambda path, **k: P.approach_from_above(path, bowl, scale=0.02, **k).item()  # noqa
+    assert reward(at_x, **ring) == pytest.approx(reward(at_y, **ring), abs=0.02)  # no axis
+    assert reward(at_y, axis=y, **ring) > 0.9 and reward(at_x, axis=y, **ring) < 0.45
+    shut = lambda path, **k: P.gripper_shuts_there(path, -torch.ones(1, 8), bowl, **ring,  # noqa
+                                                   **k).item()
+    assert shut(at_y, axis=y) < 0.9  # open at a rim spot: judged
+    assert shut(at_x, axis=y) > 0.99 and shut(at_x) < 0.8  # beside the axis: not a grasp spot
+
+
+def test_the_gripper_stays_open_off_the_rim_spots():
+    bowl, y = torch.tensor([0.0, 0.0, 0.0]), torch.tensor([0.0, 1.0])
+    ring = {"radius": 0.06, "inner": 0.036, "axis": y}
+    shut = torch.ones(1, 8)
+    beside = line([0.0, 0.075, 0.0], [0.0, 0.07, 0.0], n=9)  # outside its wall, at its height
+    at_rim = line([0.0, 0.045, 0.06], [0.0, 0.045, 0.0], n=9)
+    r = lambda path, g: P.gripper_open_elsewhere(path, g, bowl, **ring).item()  # noqa
+    assert r(beside, shut) < 0.1 and r(beside, -shut) > 0.99  # shut against the wall: no
+    assert r(at_rim, torch.tensor([[-1.0] * 6 + [1.0] * 2])) > 0.9  # shut at the rim: free
+    # open_until_near's 8 cm ball let the fingers shut 7 cm out (LIBERO dev seed 1020)
+    assert P.gripper_open_until_near(beside, shut, bowl, radius=0.08).item() > 0.5

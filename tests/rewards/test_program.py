@@ -67,3 +67,20 @@ def test_a_program_stage_steers_a_policy():
     left = torch.zeros(1, 8, 4)
     left[..., 0] = -0.75
     assert moved(left) > reward(left)
+
+
+def test_a_stage_reward_can_score_only_the_executed_actions():
+    """`steps`: the chunk's first k actions (those run before the next chunk is planned)."""
+    program = compile_program(PROGRAM, horizon=8)
+    kp = program.keypoint_tensor()
+    there = kp[0] / 4  # four actions of 0.25 per axis at step_m 1 reach the first keypoint
+    chunk = torch.zeros(1, 8, 4)
+    chunk[0, :4, :3] = there  # the first half goes to the keypoint ...
+    chunk[0, 4:, :3] = -there  # ... the second half comes back
+    space = DeltaEEF(step_m=1.0)
+    whole = program.stage_reward(0, space, torch.zeros(3))(chunk)
+    first = program.stage_reward(0, space, torch.zeros(3), steps=4)(chunk)
+    assert first > whole + 0.2
+    assert program.stage_reward(0, space, torch.zeros(3), steps=8)(chunk) == whole
+    with pytest.raises(ValueError, match="steps"):
+        program.stage_reward(0, space, torch.zeros(3), steps=0)

@@ -69,6 +69,10 @@ class ControllerConfig:
     # with it (within half that), the object is held whatever the fingers say (a thin rim can
     # let them shut below hold_gap), so the fingers alone do not make a drop.
     follow_m: float = 0.01  # m
+    # Score only a chunk's first `reward_steps` actions: those executed before the next chunk
+    # is planned (its n_action_steps). None: the whole chunk (the paper's). A reward on the
+    # chunk's end lets the executed half dawdle while every replanned chunk ends on target.
+    reward_steps: int | None = None
 
     def __post_init__(self) -> None:
         for k in ("lambda_max", "retry_gain", "max_boost", "grasp_distance", "drop_distance",
@@ -78,6 +82,9 @@ class ControllerConfig:
                 raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
         if not 0.0 <= self.steer_eta <= 1.0:
             raise ValueError("steer_eta must be in [0, 1]")
+        if self.reward_steps is not None and (not isinstance(self.reward_steps, int)
+                                              or self.reward_steps < 1):
+            raise ValueError(f"reward_steps must be None or an int >= 1, got {self.reward_steps!r}")
         if self.patience < 1 or self.max_queries < 0 or self.grasp_settle < 1:
             raise ValueError("patience and grasp_settle must be >= 1 and max_queries >= 0")
         if self.finger_gap is not None and (len(self.finger_gap) != 2 or not all(
@@ -155,7 +162,8 @@ class VLSController(PolicyRunner):
         lam = self.strength.current * self.steering.guidance_scale
         try:
             result = steer(self.steer_policy, condition,
-                           self.program.stage_reward(self.stage, self.space, hand, kp),
+                           self.program.stage_reward(self.stage, self.space, hand, kp,
+                                                   self.config.reward_steps),
                            self.steering, self.generator, guidance_scale=lam)
         except RewardError as e:
             chunk, reward = self._reward_failed(str(e), condition, hand, kp, lam)
@@ -186,7 +194,8 @@ class VLSController(PolicyRunner):
             self.trigger = self._trigger()
             try:
                 result = steer(self.steer_policy, condition,
-                               self.program.stage_reward(self.stage, self.space, hand, kp),
+                               self.program.stage_reward(self.stage, self.space, hand, kp,
+                                                   self.config.reward_steps),
                                self.steering, self.generator, guidance_scale=lam)
                 return result.chunk, float(result.rewards[result.index])
             except RewardError as e:

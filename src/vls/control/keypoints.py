@@ -65,6 +65,7 @@ class GroundedKeypoints:
         self.grounder, self.views, self.labels, self.kinds = grounder, views, labels, kinds
         self.anchors = [(label, tuple(float(v) for v in xyz)) for label, xyz in anchors or []]
         self.keypoints: list = []
+        self.last: dict = {}  # label -> the object's cloud where its keypoints were placed
         self.grounding = None
         self.ms: list[float] = []  # wall time of each call (views + grounding), ms
 
@@ -73,6 +74,7 @@ class GroundedKeypoints:
 
         t0 = time.perf_counter()
         self.grounding = self.grounder.ground(self.views(), self.labels)
+        self.last = {}
         self.keypoints = [k for k in self.grounding.keypoints if k.kind in self.kinds]
         self.ms.append(1000 * (time.perf_counter() - t0))
         table = to_table(self.keypoints, self.kinds)
@@ -83,7 +85,7 @@ class GroundedKeypoints:
         if not self.keypoints:
             raise ValueError("call table() before positions()")
         t0 = time.perf_counter()
-        self.keypoints = self.grounder.track(self.keypoints, self.views())
+        self.keypoints = self.grounder.track(self.keypoints, self.views(), self.last)
         self.ms.append(1000 * (time.perf_counter() - t0))
         return torch.tensor([k.xyz for k in self.keypoints] + [xyz for _, xyz in self.anchors],
                             dtype=torch.float32)

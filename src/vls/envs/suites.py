@@ -36,6 +36,12 @@ class Suite:
     lambda_max: float | None = None
     # the steering's gradient normalisation (SteeringConfig.grad_norm; None: the preset's)
     grad_norm: str | None = None
+    # the rewards score a chunk's first reward_steps actions (ControllerConfig.reward_steps;
+    # None: the whole chunk)
+    reward_steps: int | None = None
+    # the fingers' closing direction in the world's xy plane at the arm's start pose (the
+    # robot's own kinematics; the compiler's rim grasps: compile_instruction(closing_axis=))
+    closing_axis: tuple[float, float] | None = None
 
 
 def get_suite(name: str) -> Suite:
@@ -77,9 +83,15 @@ def get_suite(name: str) -> Suite:
         # 2-4 is best there. One RMS over the whole chunk leaves the gripper's share of the
         # gradient too small to ever start a close against the prior: "unit-dim" scales each
         # action dimension's gradient to unit RMS (zero stays zero), and the first grasps came.
+        # Rewards score the 8 actions a chunk runs (the policies' n_action_steps): scored on
+        # the chunk's end, the executed half dawdled in the bowl's middle for 17 chunks while
+        # each replanned chunk ended on the rim (dev seed 1021 trace, 2026-12-16).
+        # At the start pose the fingers close along world y (the left-right finger vector
+        # (0.0005, -1.0), 2026-12-16): a bowl is held by the rim at +-y of its centre.
         return Suite(name, suite_tasks(name), LIBERO_OOD, partial(_libero_env, name),
                      step_m=0.05, eef_gain=0.22, finger_gap=(7, 8), grasp_distance=0.09,
-                     drop_distance=0.14, hold_gap=0.0035, lambda_max=8.0, grad_norm="unit-dim")
+                     drop_distance=0.14, hold_gap=0.0035, lambda_max=8.0, grad_norm="unit-dim",
+                     reward_steps=8, closing_axis=(0.0, 1.0))
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
 
 

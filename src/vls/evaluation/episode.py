@@ -123,7 +123,8 @@ def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, source: Any, table:
     record.update(reward_synthesis_calls=log.calls, reward_synthesis_repairs=log.repairs,
                   reward_synthesis_fallback=log.fallback)
     try:  # the offline program takes over if the model's raises at run time
-        fallback = compile_instruction(instruction, table, horizon)
+        fallback = compile_instruction(instruction, table, horizon,
+                                       closing_axis=get_suite(spec.suite).closing_axis)
     except RewardProgramError:
         fallback = None
     manager = (VLMStageManager(backend, image=lambda: vlm_image(env, cams, camera, source))
@@ -210,7 +211,8 @@ def _reasoning(spec: EpisodeSpec, method: Any, env: Any, ckpt: Any, instruction:
         table = source.table()
         if spec.vlm == "offline":
             record["reward_synthesis_calls"] += 1
-            out.program = compile_instruction(instruction, table, horizon)
+            out.program = compile_instruction(instruction, table, horizon,
+                                              closing_axis=get_suite(spec.suite).closing_axis)
         else:
             out.program, out.fallback, out.manager, vlm_cams = _vlm_reasoning(
                 spec, method, env, source, table, instruction, horizon, record)

@@ -11,7 +11,8 @@ a mask edge bleeding onto the table) are dropped with DBSCAN. Then:
               candidates closer than `merge_radius` merged (MeanShift).
 Ids are stable: objects in the order asked, the centre first, surface points ordered by xyz.
 Tracking moves a keypoint with its object's centre and snaps it to the object's nearest
-observed point; an object that is not seen keeps its last keypoints (`stale`).
+observed point; an object that is not seen keeps its last keypoints (`stale`), and one whose
+points still lie on its last cloud (`still`: partly hidden, not moved) keeps them too.
 """
 
 from __future__ import annotations
@@ -147,20 +148,48 @@ def propose(clouds: list[ObjectCloud], config: ProposalConfig) -> list[GroundedK
     return out
 
 
+STILL_M = 0.004  # m: median distance to its last cloud below which an object is still
+
+
+def still(points: np.ndarray, last: np.ndarray) -> bool:
+    """Whether the object seen now as `points` [N, 3] (m) lies where it lay when seen as `last`
+    [M, 3]: the median distance of its points to the old cloud is below STILL_M. A part of the
+    object hidden now (the arm, a carried object in front of it) does not count against it."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(last).query(points, k=1)
+    return bool(np.median(d) < STILL_M)
+
+
 def track(keypoints: list[GroundedKeypoint], clouds: list[ObjectCloud],
-          config: ProposalConfig) -> list[GroundedKeypoint]:
-    """The same keypoints (ids, labels) at their positions in the new clouds."""
+          config: ProposalConfig, last: dict[str, np.ndarray] | None = None
+          ) -> list[GroundedKeypoint]:
+    """The same keypoints (ids, labels) at their positions in the new clouds. `last` (label ->
+    points [N, 3] m, kept by the caller from call to call, updated here): each object's cloud
+    where its keypoints were last placed. An object whose points still lie on it (`still`)
+    keeps its keypoints: the box centre of a partly hidden object moves by centimetres when
+    nothing moved (a plate under the carried bowl: 2.7 cm, LIBERO dev seed 1021)."""
     now = {}
     for raw in clouds:
         cloud = clean(raw, config)
         if len(cloud.points) >= config.min_points:
             now[cloud.label] = cloud.points
+    unmoved = set()
+    if last is not None:
+        for label, pts in now.items():
+            if label in last and still(pts, last[label]):
+                unmoved.add(label)
+            else:
+                last[label] = pts
     old_centre = {k.object: np.array(k.xyz) for k in keypoints if k.kind == "centre"}
     out = []
     for k in keypoints:
         pts = now.get(k.object)
         if pts is None:
             out.append(replace(k, stale=True))
+            continue
+        if k.object in unmoved:
+            out.append(replace(k, stale=False))
             continue
         c = centre(pts)
         if k.kind == "centre":

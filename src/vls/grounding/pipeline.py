@@ -96,12 +96,14 @@ class Grounder:
         missing = [lab for lab in (labels or []) if lab not in found]
         return Grounding(keypoints, clouds, masks, 1000 * (time.perf_counter() - t0), missing)
 
-    def track(self, keypoints: list[GroundedKeypoint], frames: list[RGBDFrame]
-              ) -> list[GroundedKeypoint]:
+    def track(self, keypoints: list[GroundedKeypoint], frames: list[RGBDFrame],
+              last: dict | None = None) -> list[GroundedKeypoint]:
+        """`last`: the caller's memory of each object's cloud (`vls.grounding.keypoints.track`);
+        None: every keypoint follows its object's visible box centre."""
         objects = list(dict.fromkeys(k.object for k in keypoints))
         clouds, _ = self.clouds(frames, objects, with_features=False)
         with _one_thread():
-            return track(keypoints, clouds, self.config)
+            return track(keypoints, clouds, self.config, last)
 
 
 def _one_thread():

@@ -50,10 +50,12 @@ RIM_INNER = 0.6  # a wide object's rim: from 0.6 of its radius out
 # its keypoint on the far side (about a fist's half width), and passes over a hanging part (a
 # lever whose hinge is above its tip; its arm is about 20 cm long in the views) HIGH_M above it
 HOVER_M, BEHIND_M, HIGH_M = 0.05, 0.05, 0.25
-# A carried object is let go with the hand within OVER_M (metres, horizontally) of a small
-# target's keypoint and between 1 cm and 2 * RELEASE_M - 1 cm above it (a held object hangs
-# a few cm below the hand: the drop is a few cm)
-OVER_M, RELEASE_M = 0.03, 0.04
+# A carried object is let go with its centre within OVER_M (metres, horizontally) of the
+# target's and between 1 cm and 2 * RELEASE_M - 1 cm above it (the drop is a few cm)
+OVER_M, RELEASE_M = 0.02, 0.04
+# ... and is first lifted until the hand is HOVER_M + LIFT_M over the target's height (a held
+# object hangs up to LIFT_M below the hand: a bowl held by its rim, 5 cm tall)
+LIFT_M = 0.05
 DIAGONAL = 0.5 ** 0.5
 
 
@@ -215,18 +217,23 @@ def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[flo
     return tuple(v / n for v in d) if n > 1e-6 else tuple(default)
 
 
-def _grasp(obj: str, radius: float = 0.0) -> _Stage:
+def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None) -> _Stage:
     """Down onto `obj` from above with the fingers open until they are around it; the policy
     closes them (the stage ends with the close). `radius`: a wide object's (`WIDE`) hand may end
     anywhere on its rim: horizontally between RIM_INNER * radius and radius from its centre
-    (its middle holds nothing between the fingers)."""
+    (its middle holds nothing between the fingers); with the robot's closing `axis` (xy), only
+    on the rim's two sides along it, where the fingers close across the wall, and the fingers
+    stay open anywhere else."""
     if radius > 0:  # ... and shuts there: at a rim the policy's own close may not come
         inner = RIM_INNER * radius
+        ring = f"radius={radius:.3f}, inner={inner:.3f}"
+        if axis is not None:
+            ring += f", axis=torch.tensor([{float(axis[0]):.3f}, {float(axis[1]):.3f}])"
+        opened = (f"gripper_open_elsewhere(traj, grip, {obj}, {ring})" if axis is not None
+                  else f"gripper_open_until_near(traj, grip, {obj}, radius={radius + 0.02:.3f})")
         return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
-                               f"scale=0.02, radius={radius:.3f}, inner={inner:.3f}), "
-                               f"gripper_open_until_near(traj, grip, {obj}, "
-                               f"radius={radius + 0.02:.3f}), gripper_shuts_there(traj, grip, "
-                               f"{obj}, radius={radius:.3f}, inner={inner:.3f}))", "close")
+                               f"scale=0.02, {ring}), {opened}, "
+                               f"gripper_shuts_there(traj, grip, {obj}, {ring}))", "close")
     return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
                            f"scale=0.02), gripper_open_until_near(traj, grip, {obj}))", "close")
 
@@ -235,15 +242,7 @@ def _grasp_radius(label: str) -> float:
     return max((r for noun, r in WIDE.items() if noun in _words(label)), default=0.0)
 
 
-def _over_radius(label: str) -> float:
-    """How far from a target's centre (metres, horizontally) a carried object may be let go:
-    within the inner part of a wide target (`WIDE`: the object, held by its rim, hangs up to
-    its own radius beyond the hand), OVER_M over anything else."""
-    wide = _grasp_radius(label)
-    return 0.5 * wide if wide > 0 else OVER_M
-
-
-def _plan(text: str, scene: _Scene) -> list[_Stage]:
+def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list[_Stage]:
     t = " ".join(text.lower().replace(",", " ").split())
     if re.search(r"\bdrawer\b", t) and not re.search(r"\b(?:put|place|drop|stack)\b", t):
         if re.search(r"\b(?:close|shut|in)\b", t):
@@ -264,19 +263,29 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
                      r"into|inside|in|at|to)\s+(?P<tgt>(?!the (?:left|right)\b).+)", t))
     if m:
         o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
-        target, r = kp.format(g.id), _over_radius(g.label)
+        obj, target = kp.format(o.id), kp.format(g.id)
+        # the held object's path: the hand's, shifted by where the object is now against the
+        # hand (its keypoint is tracked and moves with it). Carry and place steer the object's
+        # centre over the target's, not the hand: LIBERO's "on" wants the two within 3 cm,
+        # and a bowl held by its rim hangs 4-5 cm beside the hand (dev seed 1021: released over
+        # the plate by the hand, it came to rest 4 cm off its centre)
+        held = f"(traj + ({obj} - traj[:, :1]))"
         release = f"{target} + {_vec((0, 0, RELEASE_M))}"
-        return [_grasp(kp.format(o.id), _grasp_radius(o.label)),
+        return [_grasp(obj, _grasp_radius(o.label), axis),
+                # up first, clear of what stands between (the hand dragged the bowl along the
+                # table to the plate and lost it on the way: LIBERO dev seed 1021)
+                _Stage("lift", f"soft_and(rise_to(traj, {target}[2] + "
+                               f"{HOVER_M + LIFT_M:.2f}), gripper_held_closed(grip))"),
                 # over the target at any height above HOVER_M: a reach for one point over it
                 # held the stage below its threshold while the policy carried the bowl 5-7 cm
                 # over the plate and let it go there (LIBERO dev seed 1021)
-                _Stage("carry", f"soft_and(over(traj, {target}, radius={r:.3f}, "
-                                f"height={HOVER_M}), above_plane(traj[:, 1:], {target}[2] + 0.02),"
-                                " gripper_held_closed(grip))"),
+                _Stage("carry", f"soft_and(over({held}, {target}, radius={OVER_M}, "
+                                f"height={HOVER_M}), above_plane({held}[:, 1:], {target}[2] + "
+                                f"{HOVER_M}), gripper_held_closed(grip))"),
                 # down over it, and the gripper opens there (the stage ends with the release)
-                _Stage("place", f"soft_and(reach(traj, {target} + {_vec((0, 0, 0.03))}, "
-                                f"scale=0.03), gripper_opens_there(traj, grip, {release}, "
-                                f"radius={r:.3f}, height={RELEASE_M - 0.01:.2f}))", "open")]
+                _Stage("place", f"soft_and(reach({held}, {target} + {_vec((0, 0, 0.03))}, "
+                                f"scale=0.03), gripper_opens_there({held}, grip, {release}, "
+                                f"radius={OVER_M}, height={RELEASE_M - 0.01:.2f}))", "open")]
 
     m = re.match(r"(?:push|slide|shove|move)\s+(?P<obj>.+?)\s+(?:to the\s+|towards? the\s+)?"
                  r"(?P<dir>left|right|forward|backward|back|away|toward|towards)(?:\s.*)?$", t)
@@ -394,13 +403,20 @@ def _plan(text: str, scene: _Scene) -> list[_Stage]:
 
 
 def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon: int = 16,
-                        advance: float = 0.8, reinforce: float = 0.6) -> RewardProgram:
-    """A validated RewardProgram for the instruction over these keypoints."""
+                        advance: float = 0.8, reinforce: float = 0.6,
+                        closing_axis: Sequence[float] | None = None) -> RewardProgram:
+    """A validated RewardProgram for the instruction over these keypoints. `closing_axis`:
+    the robot's fingers' closing direction in the world's xy plane (its own kinematics, as
+    `Suite.closing_axis` gives it), for grasps by a rim; None: a rim anywhere round."""
     if not isinstance(instruction, str) or not instruction.strip():
         raise CompileError("the instruction is empty")
     if not keypoints:
         raise CompileError("the keypoint table is empty")
-    stages = _plan(instruction, _Scene(keypoints))
+    if closing_axis is not None and (len(closing_axis) != 2 or not all(
+            isinstance(v, int | float) and abs(v) < float("inf") for v in closing_axis)
+            or sum(float(v) ** 2 for v in closing_axis) < 1e-12):
+        raise CompileError(f"closing_axis must be two finite numbers, not zero: {closing_axis!r}")
+    stages = _plan(instruction, _Scene(keypoints), closing_axis)
     data = {"task": instruction.strip(),
             "keypoints": [{"id": k.id, "label": k.label, "xyz": list(k.xyz)} for k in keypoints],
             "stages": [{"name": s.name, "advance": advance, "reinforce": reinforce,

@@ -68,27 +68,45 @@ def above_plane(path: Tensor, z: float | Tensor, margin: float = 0.01) -> Tensor
     return torch.sigmoid((low - z) / margin)
 
 
+RIM_TOL = 0.015  # m: how far off the closing axis's line a hand at a rim counts as there
+
+
 def _ring(flat: Tensor, inner: float, radius: float) -> Tensor:
     """How far a horizontal distance `flat` lies outside the ring inner <= flat <= radius."""
     return torch.relu(flat - radius) + torch.relu(inner - flat)
 
 
+def _rim_miss(off: Tensor, inner: float, radius: float, axis: Tensor | None) -> Tensor:
+    """How far (metres) horizontal offsets `off [..., 2]` from a wide object's centre lie from
+    its rim: outside the ring inner..radius, and with an `axis`, also off the axis's line
+    (fingers closing along the wall, not across it, hold nothing)."""
+    if axis is None:
+        return _ring(torch.linalg.vector_norm(off, dim=-1), inner, radius)
+    a = axis[:2] / torch.linalg.vector_norm(axis[:2]).clamp_min(1e-9)
+    along = (off * a).sum(dim=-1)
+    across = off[..., 0] * a[1] - off[..., 1] * a[0]
+    return torch.sqrt(_ring(along.abs(), inner, radius) ** 2 + across ** 2 + 1e-12)
+
+
 def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
-                        scale: float = 0.05, radius: float = 0.0, inner: float = 0.0) -> Tensor:
+                        scale: float = 0.05, radius: float = 0.0, inner: float = 0.0,
+                        axis: Tensor | None = None) -> Tensor:
     """End at p, arriving from above: the path's last half keeps within the cylinder over p
     and does not dip below p's height before the end. `radius` (metres): anywhere within that
     horizontal distance of p counts as p (a wide object, a bowl, is taken by its rim, wherever
     the policy's own grasp puts the hand); 0 = p itself. `inner` (metres, < radius): the end
     must also be at least that far out (a rim, not the middle, where the fingers hold nothing);
     with a radius, the path crosses the rim from above: outside it the hand keeps `height` over
-    p, so it does not push into the object's side wall."""
+    p, so it does not push into the object's side wall. `axis` (a horizontal direction, the
+    fingers' closing axis): the rim is taken only where the fingers close across its wall, on
+    the two sides of p along the axis (`_rim_miss`); None: anywhere round it."""
     k = path.shape[1] // 2
     tail = path[:, k:]
     lateral = torch.relu(torch.linalg.vector_norm(tail[..., :2] - p[:2], dim=-1) - radius
                          ).mean(dim=1)
     if radius > 0:
         off = path[:, -1] - p
-        flat = _ring(torch.linalg.vector_norm(off[:, :2], dim=-1), inner, radius)
+        flat = _rim_miss(off[:, :2], inner, radius, axis)
         end = closeness(torch.sqrt(flat ** 2 + off[:, 2] ** 2 + 1e-12), scale)
     else:
         end = reach(path, p, scale)
@@ -106,6 +124,12 @@ def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
         clear = torch.sigmoid((mid[..., 2] - float(p[2]) - height + 0.01) / 0.01)
         over = over * torch.amin(1.0 - near * (1.0 - clear), dim=1)
     return soft_and(end, closeness(lateral, scale + height), over)
+
+
+def rise_to(path: Tensor, z: float | Tensor, scale: float = 0.03) -> Tensor:
+    """The path ends at or above height z: exp(-(z - end height) / scale) below it, 1 above
+    (unlike `above_plane`'s sigmoid, it still pulls up from far below)."""
+    return closeness(torch.relu(z - path[:, -1, 2]), scale)
 
 
 def over(path: Tensor, p: Tensor, radius: float = 0.03, height: float = 0.05,
@@ -172,13 +196,21 @@ def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float
 
 
 def _there(path: Tensor, p: Tensor, radius: float, height: float, margin: float,
-           inner: float) -> Tensor:
+           inner: float, axis: Tensor | None = None) -> Tensor:
     """`[B, T]` soft indicator that action t starts (at path[:, t]) within `radius` of p
-    horizontally, at least `inner` out, and within `height` of its height."""
+    horizontally, at least `inner` out (with an `axis`: measured along it, and within RIM_TOL of
+    its line: the rim's two sides along the axis), and within `height` of its height."""
     start = path[:, :-1] - p  # [B, T, 3]
-    flat = torch.linalg.vector_norm(start[..., :2], dim=-1)
-    return torch.sigmoid((radius - flat) / margin) * torch.sigmoid((flat - inner) / margin) \
-        * torch.sigmoid((height - start[..., 2].abs()) / margin)
+    level = torch.sigmoid((height - start[..., 2].abs()) / margin)
+    if axis is None:
+        flat, across = torch.linalg.vector_norm(start[..., :2], dim=-1), None
+    else:
+        a = axis[:2] / torch.linalg.vector_norm(axis[:2]).clamp_min(1e-9)
+        flat = (start[..., :2] * a).sum(dim=-1).abs()
+        across = (start[..., 0] * a[1] - start[..., 1] * a[0]).abs()
+    there = torch.sigmoid((radius - flat) / margin) * torch.sigmoid((flat - inner) / margin) \
+        * level
+    return there if across is None else there * torch.sigmoid((RIM_TOL - across) / margin)
 
 
 def _left(there: Tensor, wrong: Tensor) -> Tensor:
@@ -188,8 +220,8 @@ def _left(there: Tensor, wrong: Tensor) -> Tensor:
 
 
 def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.06,
-                        height: float = 0.02, margin: float = 0.005, inner: float = 0.0
-                        ) -> Tensor:
+                        height: float = 0.02, margin: float = 0.005, inner: float = 0.0,
+                        axis: Tensor | None = None) -> Tensor:
     """Where the hand is at p, the gripper shuts: every action that starts (at path[:, t])
     within `radius` metres of p horizontally (and at least `inner` out: a rim) and `height` of
     its height is asked to close;
@@ -197,11 +229,24 @@ def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0
     halves the score at most (an open hand at p grasps nothing; closing on the way is left to
     `gripper_open_until_near`). Judged at every step, not at the chunk's end: only the first
     `n_action_steps` of a chunk run before the next is planned, so a close asked for at the end
-    would be put off chunk after chunk."""
-    there = _there(path, p, radius, height, margin, inner)
+    would be put off chunk after chunk. `axis`: the fingers' closing axis, as in
+    `approach_from_above` (the rim's two sides along it)."""
+    there = _there(path, p, radius, height, margin, inner, axis)
     # how open, linear in the command (-1 open .. +1 closed): a sigmoid would be flat at the
     # policy's -1, and its gradient, beside the path's, too small to ever start the close
     return _left(there, ((1.0 - grip) / 2.0).clamp(0.0, 1.0))
+
+
+def gripper_open_elsewhere(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.06,
+                           inner: float = 0.0, axis: Tensor | None = None,
+                           height: float = 0.02, sharpness: float = 5.0, margin: float = 0.005
+                           ) -> Tensor:
+    """The gripper stays open wherever the hand is not at a grasp spot of p (the spots of
+    `gripper_shuts_there`: a wide object's rim, on its two sides along `axis`): fingers shut
+    against the outside of a bowl's wall grip it by nothing (LIBERO dev seed 1020, where
+    `gripper_open_until_near`'s ball of radius + 2 cm let them shut there)."""
+    elsewhere = 1.0 - _there(path, p, radius, height, margin, inner, axis)
+    return 1.0 - (elsewhere * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
 
 
 def gripper_opens_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.05,
@@ -249,7 +294,7 @@ def soft_or(*rewards: Tensor) -> Tensor:
 
 PRIMITIVES = {f.__name__: f for f in (
     dist_end, dist_min, dist_mean, closeness, squash, reach, touch, reach_then_hold, above_plane,
-    approach_from_above, over, inside_box, away_from, move_along, gripper_closed_at_end,
+    approach_from_above, rise_to, over, inside_box, away_from, move_along, gripper_closed_at_end,
     gripper_open_at_end, gripper_held_closed, gripper_open_until_near, gripper_closes_at,
-    gripper_shuts_there, gripper_opens_there,
+    gripper_shuts_there, gripper_opens_there, gripper_open_elsewhere,
     smoothness, soft_and, soft_or)}

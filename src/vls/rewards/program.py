@@ -70,14 +70,19 @@ class RewardProgram:
         return self._compiled[s]
 
     def stage_reward(self, s: int, space: ActionSpace, position: Tensor,
-                     keypoints: Tensor | None = None) -> Callable[[Tensor], Tensor]:
+                     keypoints: Tensor | None = None, steps: int | None = None
+                     ) -> Callable[[Tensor], Tensor]:
         """The steering reward `chunk [B, T, D] -> [B]` of stage s, decoding chunks from the
-        current end-effector `position` [3]; `keypoints` [K, 3] override the table's (tracking)."""
+        current end-effector `position` [3]; `keypoints` [K, 3] override the table's (tracking).
+        `steps`: score only the chunk's first `steps` actions (the ones executed before the
+        next chunk is planned); None: all T."""
         fn = self.stage_function(s)
         kp = self.keypoint_tensor() if keypoints is None else keypoints
+        if steps is not None and steps < 1:
+            raise ValueError(f"steps must be >= 1, got {steps}")
 
         def reward(chunk: Tensor) -> Tensor:
-            traj = space.decode(chunk, position)
+            traj = space.decode(chunk if steps is None else chunk[:, :steps], position)
             return fn(traj.positions, kp.to(traj.positions.dtype), traj.gripper)
 
         return reward

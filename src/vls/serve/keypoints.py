@@ -104,6 +104,7 @@ class ServerGrounding:
         except GroundingError as e:
             raise ProtocolError(f"grounding failed: {e}") from None
         self.keypoints = [k for k in grounding.keypoints if k.kind in kinds]
+        self.last: dict = {}  # label -> the object's cloud where its keypoints were placed
         self.table_ = to_table(self.keypoints, kinds)
         self._check(np.array([k.xyz for k in self.table_], dtype=np.float64).reshape(-1, 3),
                     "grounded keypoint")
@@ -115,7 +116,7 @@ class ServerGrounding:
 
     def _track(self, frames: list[RGBDFrame]) -> tuple[list, np.ndarray]:
         try:
-            keypoints = self.grounder.track(self.keypoints, frames)
+            keypoints = self.grounder.track(self.keypoints, frames, self.last)
         except GroundingError as e:
             raise ProtocolError(f"grounding failed: {e}") from None
         xyz = np.array([k.xyz for k in keypoints], dtype=np.float64).reshape(-1, 3)
