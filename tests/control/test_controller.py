@@ -236,3 +236,20 @@ def test_manager_queries_are_bounded(ckpt):
         c._apply(Event.STALL, 0.1)
     assert manager.calls == 3 and c.queries == 3
     assert [d["manager"] for d in c.decisions] == ["counting"] * 3 + ["offline"] * 3
+
+
+def test_reward_steps_scores_only_the_executed_actions(ckpt, monkeypatch):
+    env = TabletopEnv("open-drawer")
+    asked = []
+    c = _controller(ckpt, env, preset("vls", particles=2), ControllerConfig(reward_steps=4))
+    real = type(c.program).stage_reward
+
+    def spy(self, s, space, position, keypoints=None, steps=None):
+        asked.append(steps)
+        return real(self, s, space, position, keypoints, steps)
+
+    monkeypatch.setattr(type(c.program), "stage_reward", spy)
+    _episode(c, env, 8)
+    assert asked and set(asked) == {4}
+    with pytest.raises(ValueError, match="reward_steps"):
+        ControllerConfig(reward_steps=0)

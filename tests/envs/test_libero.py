@@ -256,6 +256,57 @@ def test_the_compiler_reads_a_libero_instruction_from_grounded_keypoints(env):
     assert f"kp[{next(i for i, lab in labels.items() if lab == 'plate 1')}]" in place
 
 
+def test_a_cabinet_s_drawers_and_handles_and_a_stove_s_knob_are_labelled_parts():
+    from vls.envs.libero import grounding as lg
+    from vls.evaluation.grounding import keypoint_source
+    from vls.rewards.compiler import compile_instruction
+
+    goal = LiberoEnv("libero-goal", "open-the-middle-drawer-of-the-cabinet", "position")
+    try:
+        _, info = goal.reset(seed=1020)
+        labels = lg.present(goal)
+        for level in ("top", "middle", "bottom"):
+            assert {f"wooden cabinet 1 {level} drawer",
+                    f"wooden cabinet 1 {level} drawer handle"} <= set(labels)
+        assert "flat stove 1 knob" in labels and "wooden cabinet 1" in labels
+        points = dict(goal.scene_points())  # the handle: in front of its drawer, on its level
+        handle, drawer = (points[f"wooden cabinet 1 middle drawer{s}"] for s in (" handle", ""))
+        assert abs(handle[2] - drawer[2]) < 0.01 and np.linalg.norm(handle[:2] - drawer[:2]) > 0.05
+        source, cams = keypoint_source(goal, "libero-goal", "grounding")
+        try:
+            table = source.table()
+        finally:
+            cams.close()
+        program = compile_instruction(info["instruction"], table)  # "open the middle layer ..."
+        handle_id = next(k.id for k in table if k.label == "wooden cabinet 1 middle drawer handle")
+        assert f"kp[{handle_id}]" in program.stages[0].source
+    finally:
+        goal.close()
+
+
+def test_the_closing_axis_is_the_robot_s_own(env):
+    from vls.envs.libero.experts import Scene
+    from vls.envs.suites import get_suite
+
+    env.reset(seed=1020)
+    fingers = Scene(env).closing_dir()  # left finger - right finger, xy, at the start pose
+    assert abs(float(np.dot(fingers, get_suite("libero-spatial").closing_axis))) > 0.999
+
+
+def test_libero_steering_settings_reach_every_gradient_steered_method():
+    """The suite's robot facts and dev-tuned steering reach the methods: the rewards score the
+    8 executed actions, rim grasps use the fingers' closing axis (world y at the start pose)."""
+    from vls.envs.suites import get_suite
+    from vls.evaluation.methods import for_suite, get_method
+
+    suite = get_suite("libero-spatial")
+    assert suite.reward_steps == 8 and suite.closing_axis == (0.0, 1.0)
+    for name in ("vls", "no-prior", "itps"):
+        method = for_suite(get_method(name), "libero-spatial")
+        assert method.controller.reward_steps == 8 and method.controller.lambda_max == 8.0
+    assert for_suite(get_method("vls"), "tabletop").controller.reward_steps is None
+
+
 @pytest.fixture(scope="module")
 def libero_policy(tmp_path_factory):
     """A tiny instruction-conditioned policy on two expert demonstrations of SPATIAL."""

@@ -279,6 +279,51 @@ def test_a_rim_grasp_takes_the_robot_s_closing_axis():
             compile_instruction(text, LIBERO, closing_axis=bad)
 
 
+GOAL = [  # a libero-goal scene as grounding labels it: a cabinet's levels and a stove's knob
+    Keypoint(0, "akita black bowl 1", (-0.10, 0.05, 0.93)),
+    Keypoint(1, "cream cheese 1", (0.05, 0.12, 0.92)),
+    Keypoint(2, "plate 1", (0.02, -0.05, 0.91)),
+    Keypoint(3, "wooden cabinet 1", (-0.27, -0.27, 1.02)),
+    *[Keypoint(4 + 2 * i + j, f"wooden cabinet 1 {level} drawer{' handle' * j}",
+               (-0.27 + 0.007 * j, -0.26 + 0.10 * j, z)) for i, (level, z) in enumerate(
+        (("top", 1.09), ("middle", 1.02), ("bottom", 0.95))) for j in (0, 1)],
+    Keypoint(10, "flat stove 1", (-0.27, 0.21, 0.91)),
+    Keypoint(11, "flat stove 1 knob", (-0.42, 0.21, 0.93)),
+]
+
+
+@pytest.mark.parametrize("instruction, handle", [
+    ("open the middle layer of the drawer", 7),  # LIBERO-PRO's wording
+    ("open the bottom drawer of the cabinet", 9),
+    ("pull out the top drawer", 5),
+])
+def test_a_cabinet_s_drawer_is_opened_by_its_level(instruction, handle):
+    program = compile_instruction(instruction, GOAL)
+    assert [s.name for s in program.stages] == ["reach handle", "open"]
+    assert f"kp[{handle}]" in program.stages[0].source
+    assert "0.070, 0.998" in program.stages[1].source  # pulled out along body -> handle
+    assert "-0.070, -0.998" in compile_instruction("close the top drawer", GOAL).stages[1].source
+    with pytest.raises(CompileError, match="which drawer"):
+        compile_instruction("open the drawer", GOAL)
+
+
+def test_open_a_drawer_and_put_something_inside():
+    program = compile_instruction("open the top layer of the drawer and put the bowl inside", GOAL)
+    assert [s.name for s in program.stages] == ["reach handle", "open", "grasp", "lift", "carry",
+                                                "place"]
+    assert "kp[5]" in program.stages[0].source  # the top drawer's handle ...
+    assert "kp[0]" in program.stages[2].source and "kp[4]" in program.stages[-1].source  # ... in it
+    assert [s.gripper for s in program.stages] == [None, None, "close", None, None, "open"]
+
+
+def test_turning_the_stove_goes_to_its_knob():
+    for text in ("turn on the stove", "turn off the stove", "switch the stove on"):
+        program = compile_instruction(text, GOAL)
+        assert len(program.stages) == 2 and all("kp[11]" in s.source for s in program.stages)
+    with pytest.raises(CompileError, match="no stove knob"):
+        compile_instruction("turn on the stove", GOAL[:11])
+
+
 def test_relations_without_a_candidate_are_clear_errors():
     with pytest.raises(CompileError, match="nothing but"):
         compile_instruction("pick the plate between the plate and the ramekin and place it on "

@@ -24,7 +24,8 @@ UNDERSTOOD = (
     "push / slide X left | right | forward | backward;  push / slide X to | onto Y",
     "lift / pick up / raise X",
     "pick X and place it on | in | at Y;  put / place / stack / move X on | in | to Y",
-    "open / close the drawer",
+    "open / close the (top | middle | bottom) drawer;  open the drawer and put X inside",
+    "turn on | off the stove",
     "slide the window | door left | right;  open the window | door",
     "press / push / hit the button",
     "flip / toggle / turn on | off the switch | lever;  move the switch | lever up | down",
@@ -160,6 +161,9 @@ class _Scene:
         if m and len(self.matches(m.group(1))) > 1:  # on / in / from a place
             cands = self._need(m.group(1))
             ref = self.resolve(m.group(3))
+            level = re.match(r"in the (\w+) (?:layer|drawer)", m.group(2))
+            if level:  # the drawer itself where the scene lists a cabinet's drawers
+                ref = self.find(f"{m.group(3)} {level.group(1)} drawer") or ref
             cands = [k for k in cands if k.id != ref.id]
             if m.group(2).startswith("on"):  # resting on it: above its centre, nearest over it
                 above = [k for k in cands if k.xyz[2] > ref.xyz[2]]
@@ -244,12 +248,36 @@ def _grasp_radius(label: str) -> float:
 
 def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list[_Stage]:
     t = " ".join(text.lower().replace(",", " ").split())
+    # two tasks in one: "open the top drawer and put the bowl inside" (inside: the drawer just
+    # opened); each half is planned on its own and the stages run in order
+    m = re.match(r"(?P<first>(?:open|pull out|pull open)\s.*?\bdrawer\b.*?)\s+and\s+(?:then\s+)?"
+                 r"(?P<second>(?:put|place|drop|set)\s.+)$", t)
+    if m:
+        second = m["second"]
+        level = re.search(r"\b(top|middle|bottom)\b", m["first"])
+        drawer = f"the {level.group(1)} drawer" if level else "the drawer"
+        second = re.sub(r"\s+(?:inside|in it|into it)$", f" in {drawer}", second)
+        return _plan(m["first"], scene, axis) + _plan(second, scene, axis)
+    level = re.search(r"\b(top|middle|bottom)\b", t)
     if re.search(r"\bdrawer\b", t) and not re.search(r"\b(?:put|place|drop|stack)\b", t):
+        which = f"{level.group(1)} " if level else ""  # a cabinet's level: "the top layer"
         if re.search(r"\b(?:close|shut|in)\b", t):
-            t = "close the drawer"
+            t = f"close the {which}drawer"
         elif re.search(r"\b(?:open|out|pull)\b", t):
-            t = "open the drawer"
+            t = f"open the {which}drawer"
     kp = "kp[{}]"
+
+    m = re.match(r"(?:turn|switch)\s+(?P<on>on|off)\s+(?:the\s+)?(?:stove|burner|cooktop)$", t) \
+        or re.match(r"(?:turn|switch)\s+(?:the\s+)?(?:stove|burner|cooktop)\s+(?P<on>on|off)$", t)
+    if m:  # the hand to the stove's knob, from above; the turn itself is the policy's (which
+        # way the knob turns for on is not in the keypoints)
+        knob = scene.find("knob")
+        if knob is None:
+            raise CompileError(f"no stove knob in the scene; keypoints: {scene.labels()}")
+        at = kp.format(knob.id)
+        return [_Stage("over the knob", f"reach(traj, {at} + {_vec((0, 0, HOVER_M))}, "
+                                        "scale=0.04)"),
+                _Stage(f"turn {m['on']}", f"reach(traj, {at}, scale=0.02)")]
 
     m = re.match(r"(?:move|bring|take) the (?:gripper|hand|arm|end effector) to\s+(?P<obj>.+)", t)
     if m:
@@ -344,10 +372,13 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
     m = re.match(r"(?P<verb>open|pull out|pull open|close|shut|push in|push shut)\s+(?:the\s+)?"
                  r"(?:.*\s)?drawer", t)
     if m:
-        handle = scene.find("drawer handle", "drawer")
+        which = f"{level.group(1)} " if level else ""
+        handle = scene.find(f"{which}drawer handle", f"{which}drawer")
         if handle is None:
-            raise CompileError(f"no drawer in the scene; keypoints: {scene.labels()}")
-        body = scene.find("drawer body", "drawer")
+            many = scene.matches("drawer handle")
+            raise CompileError(f"which drawer? {', '.join(repr(k.label) for k in many)}" if len(
+                many) > 1 else f"no drawer in the scene; keypoints: {scene.labels()}")
+        body = scene.find(f"{which}drawer body", f"{which}drawer")
         pull = _direction_of(body, handle, DIRECTIONS["toward"])
         sign = 1.0 if m["verb"] in ("open", "pull out", "pull open") else -1.0
         return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),

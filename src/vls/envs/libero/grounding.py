@@ -13,6 +13,7 @@ scene, never read from the objects' state).
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import numpy as np
@@ -28,20 +29,41 @@ def label(name: str) -> str:
     return name.replace("_", " ")
 
 
+def _part(body: str, name: str) -> str | None:
+    """The part a body of fixture `name` is (the words after its label), or None: a cabinet's
+    sliding levels (`<name>_cabinet_top` -> "top drawer") and a stove's knob (`<name>_button`,
+    the hinged part that turns it on)."""
+    rest = body[len(name) + 1:] if body.startswith(name + "_") else ""
+    m = re.fullmatch(r"cabinet_(top|middle|bottom)", rest)
+    if m:
+        return f"{m.group(1)} drawer"
+    return "knob" if rest == "button" else None
+
+
 def object_labels(env: Any) -> dict[int, str]:
-    """Visual geom id -> label of the object or fixture whose body tree holds it."""
+    """Visual geom id -> label of the object or fixture whose body tree holds it; the parts an
+    instruction names get their own: "wooden cabinet 1 top drawer" and, its smaller geom,
+    "wooden cabinet 1 top drawer handle" (likewise middle and bottom); "flat stove 1 knob"."""
     m, raw = env.model, env.raw
-    roots = {m.body(o.root_body).id: label(n)
+    roots = {m.body(o.root_body).id: (label(n), n)
              for n, o in {**raw.objects_dict, **raw.fixtures_dict}.items()}
-    out = {}
+    out, parts = {}, {}
     for g in range(m.ngeom):
         if m.geom_group[g] != VISUAL_GROUP:
             continue
         b = int(m.geom_bodyid[g])
         while b and b not in roots:
             b = int(m.body_parentid[b])
-        if b in roots:
-            out[g] = roots[b]
+        if b not in roots:
+            continue
+        lab, name = roots[b]
+        part = _part(m.body(int(m.geom_bodyid[g])).name, name)
+        out[g] = lab if part is None else f"{lab} {part}"
+        if part is not None and part.endswith("drawer"):
+            parts.setdefault(out[g], []).append(g)
+    for lab, gs in parts.items():  # a drawer's smaller geom is its handle
+        if len(gs) > 1:
+            out[min(gs, key=lambda g: float(m.geom_rbound[g]))] = f"{lab} handle"
     return out
 
 
@@ -55,8 +77,16 @@ def anchors(env: Any) -> list[tuple[str, np.ndarray]]:
 
 
 def present(env: Any) -> list[str]:
-    """The labels of the scene's objects and fixtures, in the BDDL order."""
-    return [label(n) for n in (*env.raw.objects_dict, *env.raw.fixtures_dict)]
+    """The labels of the scene's objects and fixtures, in the BDDL order, each followed by
+    its parts' (`object_labels`)."""
+    labels = set(object_labels(env).values())
+    out = []
+    for n in (*env.raw.objects_dict, *env.raw.fixtures_dict):
+        out.append(label(n))
+        out += sorted(lab for lab in labels if lab.startswith(label(n) + " ")
+                      and lab[len(label(n)) + 1:].split()[0] in ("top", "middle", "bottom",
+                                                                 "knob"))
+    return out
 
 
 def frames(env: Any, cameras: Cameras) -> list[RGBDFrame]:
