@@ -269,8 +269,7 @@ def test_libero_relations_pick_the_meant_bowl(instruction, scene, bowl):
 def test_a_rim_grasp_takes_the_robot_s_closing_axis():
     text = "pick the akita black bowl next to the ramekin and place it on the plate"
     grasp = compile_instruction(text, LIBERO, closing_axis=(0.0, 1.0)).stages[0].source
-    assert grasp.count("axis=torch.tensor([0.000, 1.000])") == 3  # approach, open, close
-    assert "gripper_open_elsewhere" in grasp and "gripper_open_until_near" not in grasp
+    assert grasp.count("axis=torch.tensor([0.000, 1.000])") == 2  # the approach and the close
     assert "axis" not in compile_instruction(text, LIBERO).stages[0].source
     cube = compile_instruction("lift the red cube", SCENE, closing_axis=(1.0, 0.0))
     assert "axis" not in cube.stages[0].source  # a narrow object is taken at its centre

@@ -226,15 +226,15 @@ def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None) -
     closes them (the stage ends with the close). `radius`: a wide object's (`WIDE`) hand may end
     anywhere on its rim: horizontally between RIM_INNER * radius and radius from its centre
     (its middle holds nothing between the fingers); with the robot's closing `axis` (xy), only
-    on the rim's two sides along it, where the fingers close across the wall, and the fingers
-    stay open anywhere else."""
+    on the rim's two sides along it, where the fingers close across the wall."""
     if radius > 0:  # ... and shuts there: at a rim the policy's own close may not come
         inner = RIM_INNER * radius
         ring = f"radius={radius:.3f}, inner={inner:.3f}"
         if axis is not None:
             ring += f", axis=torch.tensor([{float(axis[0]):.3f}, {float(axis[1]):.3f}])"
-        opened = (f"gripper_open_elsewhere(traj, grip, {obj}, {ring})" if axis is not None
-                  else f"gripper_open_until_near(traj, grip, {obj}, radius={radius + 0.02:.3f})")
+        # open until near; `gripper_open_elsewhere` (open anywhere off the rim spots) was tried
+        # and grasped less often: 0 of 5 dev episodes against 4 of 10 (seeds 1020-21, 2026-12-16)
+        opened = f"gripper_open_until_near(traj, grip, {obj}, radius={radius + 0.02:.3f})"
         return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
                                f"scale=0.02, {ring}), {opened}, "
                                f"gripper_shuts_there(traj, grip, {obj}, {ring}))", "close")
