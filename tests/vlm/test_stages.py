@@ -49,7 +49,7 @@ def test_valid_answers(server, kind, text, expected):
     assert (d.action, d.stage) == (expected.action, expected.stage)
     assert d.reason.startswith("vlm:") and m.calls == 1 and m.fallbacks == 0
     sent = json.dumps(server.requests[0][2])
-    assert "stage 1 (carry)" in sent and "event `stall`" in sent and "reward 0.250" in sent
+    assert "stage 1 (lift)" in sent and "event `stall`" in sent and "reward 0.250" in sent
     assert "event gripper_closed -> advance (model)" in sent  # the history
     assert base64.b64encode(IMAGE).decode() in sent
 
@@ -58,7 +58,7 @@ def test_valid_answers(server, kind, text, expected):
     ("advance!", "no JSON object"),
     (_decision(action="jump"), "'jump' is not one of"),
     (_decision(action="goto"), "'goto' needs 'stage'"),
-    (_decision(action="goto", stage=3), "out of range; the program has stages 0..2"),
+    (_decision(action="goto", stage=4), "out of range; the program has stages 0..3"),
     (_decision(action="goto", stage=-1), "below the minimum"),
     (_decision(action="goto", stage=1.5), "must be an integer"),
     (_decision(action="hold", stage=1), "only for 'goto'"),
