@@ -82,10 +82,15 @@ def _rim_miss(off: Tensor, inner: float, radius: float, axis: Tensor | None) -> 
     (fingers closing along the wall, not across it, hold nothing)."""
     if axis is None:
         return _ring(torch.linalg.vector_norm(off, dim=-1), inner, radius)
+    along, across = _on_axis(off, axis)
+    return torch.sqrt(_ring(along, inner, radius) ** 2 + across ** 2 + 1e-12)
+
+
+def _on_axis(off: Tensor, axis: Tensor) -> tuple[Tensor, Tensor]:
+    """|component| of horizontal offsets `off [..., 2]` along the (horizontal) axis, and their
+    distance from its line, metres."""
     a = axis[:2] / torch.linalg.vector_norm(axis[:2]).clamp_min(1e-9)
-    along = (off * a).sum(dim=-1)
-    across = off[..., 0] * a[1] - off[..., 1] * a[0]
-    return torch.sqrt(_ring(along.abs(), inner, radius) ** 2 + across ** 2 + 1e-12)
+    return (off * a).sum(dim=-1).abs(), (off[..., 0] * a[1] - off[..., 1] * a[0]).abs()
 
 
 def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
@@ -205,9 +210,7 @@ def _there(path: Tensor, p: Tensor, radius: float, height: float, margin: float,
     if axis is None:
         flat, across = torch.linalg.vector_norm(start[..., :2], dim=-1), None
     else:
-        a = axis[:2] / torch.linalg.vector_norm(axis[:2]).clamp_min(1e-9)
-        flat = (start[..., :2] * a).sum(dim=-1).abs()
-        across = (start[..., 0] * a[1] - start[..., 1] * a[0]).abs()
+        flat, across = _on_axis(start[..., :2], axis)
     there = torch.sigmoid((radius - flat) / margin) * torch.sigmoid((flat - inner) / margin) \
         * level
     return there if across is None else there * torch.sigmoid((RIM_TOL - across) / margin)
