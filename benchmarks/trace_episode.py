@@ -103,7 +103,9 @@ def main() -> None:
             self.trace[-1]["truth_cm"] = {
                 i: [round(100 * float(v), 1) for v in hand - truth[labels[i]]]
                 for i in dict.fromkeys(self._grasped + ids) if labels[i] in truth}
-        self.trace[-1]["grip"] = round(float(chunk[: self.cfg.n_action_steps, -1].mean()), 2)
+        executed = chunk[: self.cfg.n_action_steps, -1]
+        self.trace[-1]["grip"] = round(float(executed.mean()), 2)
+        self.trace[-1]["grips"] = [round(float(g), 2) for g in executed]  # each executed step
         return chunk
 
     episode.VLSController.begin, episode.VLSController.sample_chunk = traced_begin, traced_sample

@@ -208,6 +208,7 @@ def test_libero_methods_read_the_fingers():
     # LIBERO's dev-tuned guidance (vls.envs.suites): a lower ceiling, per-dimension gradients
     assert m.controller.lambda_max == 8.0 and m.steering.grad_norm == "unit-dim"
     assert m.controller.hold_gap == 0.0035  # a rim can hold the fingers only 4 mm apart
+    assert m.controller.base_floor == 0.5  # guidance alive until the stage is done
     assert for_suite(get_method("no-prior"), "libero-spatial").steering.grad_norm == "unit-dim"
     assert for_suite(get_method("vls"), "tabletop") == get_method("vls")
 
@@ -253,3 +254,4 @@ def test_reward_steps_scores_only_the_executed_actions(ckpt, monkeypatch):
     assert asked and set(asked) == {4}
     with pytest.raises(ValueError, match="reward_steps"):
         ControllerConfig(reward_steps=0)
+

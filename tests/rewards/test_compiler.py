@@ -92,7 +92,8 @@ def held_score(program, stage, path, grip=1.0, held=0):
     kp = program.keypoint_tensor()
     kp[held] = path[0, 0]
     fn = program.stage_function(stage)
-    return float(fn(path, kp, torch.full((1, path.shape[1] - 1), grip)))
+    g = grip if isinstance(grip, torch.Tensor) else torch.full((1, path.shape[1] - 1), grip)
+    return float(fn(path, kp, g))
 
 
 def above(p, h=0.1):
@@ -147,8 +148,11 @@ def test_a_pick_and_place_lifts_carries_over_the_target_at_any_height_and_releas
         assert held_score(place, 2, path_to(above(plate, dz), start=above(red))) > 0.9
     assert held_score(place, 2, path_to(above(bowl, 0.10), start=above(red))) < 0.5
     assert held_score(place, 2, path_to(above(plate, 0.08), start=above(red)), grip=-1.0) < 0.5
-    down = path_to(above(plate, 0.03), start=above(plate, 0.15))
-    assert held_score(place, 3, down, grip=-1.0) > held_score(place, 3, down, grip=1.0) + 0.1
+    down = path_to(above(plate, 0.03), start=above(plate, 0.15))  # 16 actions, 7.5 mm each
+    there = torch.tensor([[1.0] * 10 + [-1.0] * 6])  # held shut until 4 cm over, then let go
+    assert held_score(place, 3, down, grip=there) > held_score(place, 3, down, grip=1.0) + 0.1
+    # let go 15 cm up, on the way down (the policy did, on LIBERO dev seed 1022)
+    assert held_score(place, 3, down, grip=there) > held_score(place, 3, down, grip=-1.0) + 0.1
 
 
 def test_carry_and_place_steer_the_held_object_not_the_hand():

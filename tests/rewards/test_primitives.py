@@ -137,7 +137,8 @@ def test_every_primitive_is_batched_bounded_and_differentiable():
     assert torch.isfinite(g).all()
     for r in (P.gripper_closed_at_end(grip), P.gripper_open_at_end(grip),
               P.gripper_held_closed(grip), P.gripper_closes_at(path, grip, p),
-              P.gripper_shuts_there(path, grip, p), P.gripper_opens_there(path, grip, p)):
+              P.gripper_shuts_there(path, grip, p), P.gripper_opens_there(path, grip, p),
+              P.gripper_closed_until_near(path, grip, p)):
         assert r.shape == (5,) and ((r >= 0) & (r <= 1)).all()
 
 
@@ -184,6 +185,17 @@ def test_gripper_opens_there_asks_the_actions_over_the_target_to_open():
     grip = torch.ones(1, 8).requires_grad_(True)
     P.gripper_opens_there(down, grip, spot).sum().backward()
     assert grip.grad[0, -1] < 0 and grip.grad[0, 0].abs() < 1e-6  # open there, not before
+
+
+def test_gripper_closed_until_near_keeps_the_hold_until_the_release_spot():
+    spot = torch.tensor([0.0, 0.0, 0.04])
+    down = line([0.0, 0.0, 0.20], [0.0, 0.0, 0.04], n=9)  # 2 cm per action
+    r = lambda grip: P.gripper_closed_until_near(down, grip, spot, radius=0.04).item()  # noqa
+    assert r(torch.tensor([[1.0] * 7 + [-1.0]])) > 0.98  # let go 2 cm from it
+    assert r(-torch.ones(1, 8)) < 0.3  # let go 16 cm up: the bowl falls
+    grip = (-torch.ones(1, 8)).requires_grad_(True)
+    P.gripper_closed_until_near(down, grip, spot, radius=0.04).sum().backward()
+    assert grip.grad[0, 0] > 0 and grip.grad[0, -1].abs() < 1e-3  # shut far, free near
 
 
 def test_rise_to_pulls_up_from_far_below():

@@ -34,6 +34,8 @@ class Suite:
     hold_gap: float | None = None
     # the guidance strength's ceiling (ControllerConfig.lambda_max; None: the default, 20)
     lambda_max: float | None = None
+    # the floor of R_base in the adaptive schedule (ControllerConfig.base_floor; None: 0.15)
+    base_floor: float | None = None
     # the steering's gradient normalisation (SteeringConfig.grad_norm; None: the preset's)
     grad_norm: str | None = None
     # the rewards score a chunk's first reward_steps actions (ControllerConfig.reward_steps;
@@ -86,12 +88,16 @@ def get_suite(name: str) -> Suite:
         # Rewards score the 8 actions a chunk runs (the policies' n_action_steps): scored on
         # the chunk's end, the executed half dawdled in the bowl's middle for 17 chunks while
         # each replanned chunk ended on the rim (dev seed 1021 trace, 2026-12-16).
+        # R_base is floored at 0.5: a stage's first chunk far from its object scores ~0.13, and
+        # the paper's schedule then fell to lambda 0.14 at 0.75 while the hand, 7 cm from the
+        # bowl, had yet to find its rim; it went into the bowl's middle and never grasped (dev
+        # seed 1022). With 0.5, lambda stays within 2.3-5.8 for rewards of 0.9-0.3.
         # At the start pose the fingers close along world y (the left-right finger vector
         # (0.0005, -1.0), 2026-12-16): a bowl is held by the rim at +-y of its centre.
         return Suite(name, suite_tasks(name), LIBERO_OOD, partial(_libero_env, name),
                      step_m=0.05, eef_gain=0.22, finger_gap=(7, 8), grasp_distance=0.09,
                      drop_distance=0.14, hold_gap=0.0035, lambda_max=8.0, grad_norm="unit-dim",
-                     reward_steps=8, closing_axis=(0.0, 1.0))
+                     reward_steps=8, closing_axis=(0.0, 1.0), base_floor=0.5)
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
 
 

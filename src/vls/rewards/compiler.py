@@ -310,10 +310,13 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
                 _Stage("carry", f"soft_and(over({held}, {target}, radius={OVER_M}, "
                                 f"height={HOVER_M}), above_plane({held}[:, 1:], {target}[2] + "
                                 f"{HOVER_M}), gripper_held_closed(grip))"),
-                # down over it, and the gripper opens there (the stage ends with the release)
+                # down over it, and the gripper opens there and nowhere on the way (the stage
+                # ends with the release)
                 _Stage("place", f"soft_and(reach({held}, {target} + {_vec((0, 0, 0.03))}, "
                                 f"scale=0.03), gripper_opens_there({held}, grip, {release}, "
-                                f"radius={OVER_M}, height={RELEASE_M - 0.01:.2f}))", "open")]
+                                f"radius={OVER_M}, height={RELEASE_M - 0.01:.2f}), "
+                                f"gripper_closed_until_near({held}, grip, {release}, "
+                                f"radius={RELEASE_M:.2f}))", "open")]
 
     m = re.match(r"(?:push|slide|shove|move)\s+(?P<obj>.+?)\s+(?:to the\s+|towards? the\s+)?"
                  r"(?P<dir>left|right|forward|backward|back|away|toward|towards)(?:\s.*)?$", t)

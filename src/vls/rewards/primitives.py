@@ -240,6 +240,16 @@ def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0
     return _left(there, ((1.0 - grip) / 2.0).clamp(0.0, 1.0))
 
 
+def gripper_closed_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.04,
+                              sharpness: float = 5.0, margin: float = 0.005) -> Tensor:
+    """The gripper stays closed while the path is farther than `radius` metres from p: what is
+    held is let go only at p (a carry's release spot), not on the way there (the LIBERO trace
+    of dev seed 1022: the policy opened 16 cm over the plate, and the bowl fell off it); opening
+    within `radius` is left free. The counterpart of `gripper_open_until_near`."""
+    far = _far(path, p, radius, margin)
+    return 1.0 - (far * torch.sigmoid(-sharpness * grip)).mean(dim=1)  # [B]
+
+
 def gripper_open_elsewhere(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.06,
                            inner: float = 0.0, axis: Tensor | None = None,
                            height: float = 0.02, sharpness: float = 5.0, margin: float = 0.005
@@ -299,5 +309,5 @@ PRIMITIVES = {f.__name__: f for f in (
     dist_end, dist_min, dist_mean, closeness, squash, reach, touch, reach_then_hold, above_plane,
     approach_from_above, rise_to, over, inside_box, away_from, move_along, gripper_closed_at_end,
     gripper_open_at_end, gripper_held_closed, gripper_open_until_near, gripper_closes_at,
-    gripper_shuts_there, gripper_opens_there, gripper_open_elsewhere,
+    gripper_shuts_there, gripper_opens_there, gripper_open_elsewhere, gripper_closed_until_near,
     smoothness, soft_and, soft_or)}
