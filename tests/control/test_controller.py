@@ -209,6 +209,9 @@ def test_libero_methods_read_the_fingers():
     assert m.controller.lambda_max == 8.0 and m.steering.grad_norm == "unit-dim"
     assert m.controller.hold_gap == 0.0035  # a rim can hold the fingers only 4 mm apart
     assert m.controller.base_floor == 0.5  # guidance alive until the stage is done
+    assert m.controller.patience == 3 and m.steering.grip_gain == 3.0
+    plain = get_method("vls")
+    assert plain.steering.grip_gain == 1.0 and plain.controller.patience == 6
     assert for_suite(get_method("no-prior"), "libero-spatial").steering.grad_norm == "unit-dim"
     assert for_suite(get_method("vls"), "tabletop") == get_method("vls")
 

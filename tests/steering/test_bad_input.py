@@ -6,7 +6,7 @@ import torch
 from tests.conftest import gen, make_policy, reach_reward
 from vls.policies import PolicyError
 from vls.steering import ConfigError, RewardError, SteeringError, preset, steer
-from vls.steering.guidance import safe_gradient
+from vls.steering.guidance import evaluate, safe_gradient
 
 CFG = preset("vls", particles=4)
 
@@ -90,6 +90,22 @@ def test_unit_dim_scales_each_action_dimension_on_its_own():
     assert torch.allclose(per_dim[0, :, 0], torch.tensor([1.0, -1.0, 1.0, -1.0]))
     assert torch.allclose(per_dim[0, :, 2], torch.ones(4))
     assert torch.equal(per_dim[0, :, 1], torch.zeros(4))  # zero stays zero
+
+
+def test_grip_gain_scales_only_the_gripper_channel_of_the_guidance():
+    policy = make_policy("ddim")
+    x = torch.randn(3, 8, policy.action_dim, generator=gen(1))
+
+    def reward(chunk):  # reads the path and the gripper (the last dimension)
+        return torch.sigmoid(chunk[..., 0].mean(1) + chunk[..., -1].mean(1))
+
+    cfg = CFG.replace(grad_norm="unit-dim")
+    one = evaluate(policy, x, 2, None, reward, cfg, want_grad=True).grad
+    three = evaluate(policy, x, 2, None, reward, cfg.replace(grip_gain=3.0), want_grad=True).grad
+    assert torch.allclose(three[..., -1], 3.0 * one[..., -1]) and (one[..., -1] != 0).all()
+    assert torch.allclose(three[..., :-1], one[..., :-1])
+    with pytest.raises(ConfigError, match="grip_gain"):
+        CFG.replace(grip_gain=-1.0)
 
 
 def test_non_finite_denoiser_output_raises():

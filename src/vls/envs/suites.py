@@ -36,8 +36,13 @@ class Suite:
     lambda_max: float | None = None
     # the floor of R_base in the adaptive schedule (ControllerConfig.base_floor; None: 0.15)
     base_floor: float | None = None
+    # chunks without a new best before a stage is retried with stronger guidance
+    # (ControllerConfig.patience; None: 6)
+    patience: int | None = None
     # the steering's gradient normalisation (SteeringConfig.grad_norm; None: the preset's)
     grad_norm: str | None = None
+    # the gripper channel's guidance gain (SteeringConfig.grip_gain; None: the preset's, 1)
+    grip_gain: float | None = None
     # the rewards score a chunk's first reward_steps actions (ControllerConfig.reward_steps;
     # None: the whole chunk)
     reward_steps: int | None = None
@@ -92,12 +97,20 @@ def get_suite(name: str) -> Suite:
         # the paper's schedule then fell to lambda 0.14 at 0.75 while the hand, 7 cm from the
         # bowl, had yet to find its rim; it went into the bowl's middle and never grasped (dev
         # seed 1022). With 0.5, lambda stays within 2.3-5.8 for rewards of 0.9-0.3.
+        # After a close the policy's chunks shut the fingers for 4-5 actions and open them for
+        # the rest (its demonstrations open with a bowl low in the hand: the release), and the
+        # lift stage saw "gripper opened" after every grasp (dev seed 1021-1022 traces; no-prior
+        # holds them shut): grip_gain 3 triples the gripper channel's guidance, and the close
+        # held. The policy then held the bowl still for 20 chunks at lambda ~5 (it lifted at 12,
+        # which overshot the carry 20 cm past the plate): patience 3 (of 27 chunks an episode
+        # has) escalates a stage that makes no progress sooner.
         # At the start pose the fingers close along world y (the left-right finger vector
         # (0.0005, -1.0), 2026-12-16): a bowl is held by the rim at +-y of its centre.
         return Suite(name, suite_tasks(name), LIBERO_OOD, partial(_libero_env, name),
                      step_m=0.05, eef_gain=0.22, finger_gap=(7, 8), grasp_distance=0.09,
                      drop_distance=0.14, hold_gap=0.0035, lambda_max=8.0, grad_norm="unit-dim",
-                     reward_steps=8, closing_axis=(0.0, 1.0), base_floor=0.5)
+                     reward_steps=8, closing_axis=(0.0, 1.0), base_floor=0.5,
+                     grip_gain=3.0, patience=3)
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
 
 

@@ -75,12 +75,14 @@ def for_suite(method: Method, suite_name: str) -> Method:
 
     suite = get_suite(suite_name)
     fields = ("finger_gap", "grasp_distance", "drop_distance", "hold_gap", "lambda_max",
-              "reward_steps", "base_floor")
+              "reward_steps", "base_floor", "patience")
     changes = {k: getattr(suite, k) for k in fields if getattr(suite, k) is not None}
     if changes:
         method = replace(method, controller=replace(method.controller, **changes))
-    if suite.grad_norm is not None and method.steering is not None:
-        method = replace(method, steering=method.steering.replace(grad_norm=suite.grad_norm))
+    steer = {k: getattr(suite, k) for k in ("grad_norm", "grip_gain")
+             if getattr(suite, k) is not None}
+    if steer and method.steering is not None:
+        method = replace(method, steering=method.steering.replace(**steer))
     return method
 
 

@@ -45,6 +45,10 @@ class SteeringConfig:
     backprop_denoiser: bool = False  # with "x0": g = dR(x0_hat(x_k))/dx_k through the network
     grad_norm: GradNorm = "unit"  # per-particle RMS: scaled to 1, clipped to grad_clip, or left
     grad_clip: float = 1.0
+    # the gripper's share: the last action dimension's normalised gradient times this (1: as
+    # the others). A gripper command is one channel of D; beside the path's it may be too weak
+    # to hold a close against a policy whose prior opens there
+    grip_gain: float = 1.0
     # Inner MCMC (ITPS stochastic sampling): M updates per level; None = 4 diffusion / 1 flow.
     mcmc_steps: int | None = None
     # Repulsion: descend U = sum_{i != j} 1 / (d_ij + eps), d_ij the RMS distance of particles.
@@ -76,6 +80,7 @@ class SteeringConfig:
             need(_finite_number(getattr(self, key)) and getattr(self, key) >= 0,
                  f"{key} must be a finite number >= 0, got {getattr(self, key)!r}")
         need(_finite_number(self.grad_clip) and self.grad_clip > 0, "grad_clip must be > 0")
+        need(_finite_number(self.grip_gain) and self.grip_gain >= 0, "grip_gain must be >= 0")
         need(_finite_number(self.reward_timeout_s) and self.reward_timeout_s > 0,
              f"reward_timeout_s must be a number of seconds > 0, got {self.reward_timeout_s!r}")
         need(_finite_number(self.repulsion_eps) and self.repulsion_eps > 0,

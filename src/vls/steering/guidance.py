@@ -131,6 +131,8 @@ def evaluate(policy: DenoisingPolicy, x: Tensor, i: int, condition: Any, reward:
     if g is None:
         return Evaluation(out, x0, r, None, 0.0, 0)
     g, rms, bad = safe_gradient(g, config.grad_norm, config.grad_clip)
+    if config.grip_gain != 1.0:  # the last action dimension: the gripper (every suite here)
+        g = torch.cat([g[..., :-1], config.grip_gain * g[..., -1:]], dim=-1)
     return Evaluation(out, x0, r, g, rms, bad)
 
 
