@@ -74,6 +74,21 @@ def test_a_wide_object_is_entered_over_its_wall_not_through_it():
     assert P.approach_from_above(level, cube, height=0.05, scale=0.02).item() > 0.3
 
 
+def test_a_chunk_too_short_to_reach_the_rim_is_asked_to_stay_over_it():
+    """A chunk that ends outside the rim is pulled to `height` over the centre, not down to it
+    (the LIBERO dev trace, seed 1022: pulled down from 24 cm out, the hand came in low and
+    pushed on the bowl's side for the rest of the episode)."""
+    bowl = torch.tensor([0.0, 0.0, 0.03])
+    kw = dict(height=0.05, scale=0.02, radius=0.06, inner=0.036)
+    start = [0.30, 0.0, 0.15]
+    high = line(start, [0.20, 0.0, 0.08])  # 20 cm out, 5 cm over the centre
+    low = line(start, [0.20, 0.0, 0.03]).requires_grad_(True)  # 20 cm out, at its height
+    assert P.approach_from_above(high, bowl, **kw).item() > P.approach_from_above(
+        low, bowl, **kw).item()
+    P.approach_from_above(low, bowl, **kw).sum().backward()
+    assert low.grad[0, -1, 2] > 0  # ascent lifts the end
+
+
 def test_gripper_smoothness_and_combinators():
     closed, opened = torch.tensor([[-1.0, 1.0]]), torch.tensor([[1.0, -1.0]])
     assert P.gripper_closed_at_end(closed).item() > 0.99 > P.gripper_closed_at_end(opened).item()

@@ -112,7 +112,13 @@ def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
     if radius > 0:
         off = path[:, -1] - p
         flat = _rim_miss(off[:, :2], inner, radius, axis)
-        end = closeness(torch.sqrt(flat ** 2 + off[:, 2] ** 2 + 1e-12), scale)
+        # an end still outside the rim is asked for `height` over p, not p's height: a chunk
+        # too short to reach the rim was pulled down to it from afar, and beside the policy's
+        # own descent the hand came in at the bowl's height 24 cm out and pushed on its side
+        # for 25 chunks (LIBERO dev seed 1022)
+        out = torch.sigmoid((torch.linalg.vector_norm(off[:, :2], dim=-1) - radius) / 0.0025)
+        dz = off[:, 2] - height * out
+        end = closeness(torch.sqrt(flat ** 2 + dz ** 2 + 1e-12), scale)
     else:
         end = reach(path, p, scale)
     over = above_plane(tail[:, :-1], float(p[2]) - 0.01, margin=0.01) if tail.shape[1] > 1 \
