@@ -123,3 +123,24 @@ def test_on_libero_the_embedding_is_where_the_objects_and_fixtures_are():
     assert picked == objects | joints and len(index) == 3 * len(objects) + len(joints)
     with pytest.raises(ValueError, match="no DynaGuide scene features"):
         scene_feature_index("metaworld")
+
+
+def test_the_bundled_libero_model_and_its_check_on_a_language_conditioned_policy(tmp_path):
+    """libero-spatial-dynamics: trained on the policy's own demonstrations (seeds 25-49 and
+    75-99), goals from the dev layouts; `sanity_check` gives the instruction-conditioned policy
+    its task's instruction (it failed on the condition's width before)."""
+    pytest.importorskip("libero")
+    from vls.envs.demos import collect
+    from vls.envs.suites import get_suite
+
+    dyn = load_dynamics("libero-spatial-dynamics")
+    assert dyn.meta["suite"] == "libero-spatial" and len(dyn.meta["play_demos"]) == 10
+    assert min(dyn.meta["play_demos"].values()) >= 45 and len(dyn.goals) == 10
+    task = "pick-up-the-black-bowl-on-the-stove-and-place-it-on-the-plate"
+    suite = get_suite("libero-spatial")
+    collect(lambda name: suite.make_env(name, "none"), [task], 1, 20, tmp_path, "libero-spatial",
+            "none", noise=0.1, progress=False)
+    r = sanity_check(dyn, checkpoint.load("libero-spatial-diffusion"), tmp_path, until=17,
+                     samples=2)
+    assert set(r["tasks"]) == {task} and all(np.isfinite(r[k]) for k in ("win", "margin",
+                                                                         "cosine"))

@@ -337,8 +337,10 @@ def sanity_check(dynamics: Dynamics, ckpt: Any, demos: str | Path, tasks: list[s
     from vls.evaluation.episode import action_space
     from vls.training.data import read_episodes
 
-    space = action_space(dynamics.meta.get("suite", "tabletop"), ckpt)
+    suite = dynamics.meta.get("suite", "tabletop")
+    space = action_space(suite, ckpt)
     policy = ckpt.policy()
+    runner = PolicyRunner(ckpt)  # for a language-conditioned policy: the task's instruction
     scale = torch.tensor(space.normalizer.scale)
     offset = torch.tensor(space.normalizer.offset)
     gen = torch.Generator().manual_seed(seed)
@@ -347,6 +349,11 @@ def sanity_check(dynamics: Dynamics, ckpt: Any, demos: str | Path, tasks: list[s
         if tasks is not None and task not in tasks:
             continue
         objective = DynaGuideObjective(dynamics, task, space, alpha)
+        lang = None
+        if ckpt.config.language:  # the demonstrations' own (unperturbed) instruction
+            from vls.envs.suites import get_suite
+            runner.set_instruction(get_suite(suite).tasks[task].instructions[0])
+            lang = runner._language
         n, h = len(actions), ckpt.config.horizon
         padded = np.concatenate([actions, np.zeros((h, actions.shape[1]), np.float32)])
         row = rows.setdefault(task, {"win": [], "margin": [], "cosine": []})
@@ -354,6 +361,8 @@ def sanity_check(dynamics: Dynamics, ckpt: Any, demos: str | Path, tasks: list[s
             hist = torch.tensor(np.stack([states[max(t - k, 0)] for k in
                                           range(ckpt.config.n_obs - 1, -1, -1)]))
             cond = ckpt.normalizer.obs(hist).flatten()[None]
+            if lang is not None:
+                cond = torch.cat([cond, lang], dim=1)
             base = policy.sample(cond, samples, gen)  # [S, T, A] normalised
             expert = ((torch.tensor(np.clip(padded[t:t + h], -1, 1)) - offset) / scale)[None]
             g = objective.reward(states[t])
