@@ -353,7 +353,7 @@ def sanity_check(dynamics: Dynamics, ckpt: Any, demos: str | Path, tasks: list[s
         if ckpt.config.language:  # the demonstrations' own (unperturbed) instruction
             from vls.envs.suites import get_suite
             runner.set_instruction(get_suite(suite).tasks[task].instructions[0])
-            lang = runner._language
+            lang = runner.language
         n, h = len(actions), ckpt.config.horizon
         padded = np.concatenate([actions, np.zeros((h, actions.shape[1]), np.float32)])
         row = rows.setdefault(task, {"win": [], "margin": [], "cosine": []})

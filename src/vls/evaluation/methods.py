@@ -67,7 +67,8 @@ class Method:
 def for_suite(method: Method, suite_name: str) -> Method:
     """The method with its controller's gripper events set for the suite's robot (its finger
     joints, how near the hand a held object's keypoint is) and the suite's guidance ceiling and
-    gradient normalisation (`Suite.lambda_max`, `Suite.grad_norm`: every gradient-steered method
+    gradient normalisation (`Suite.lambda_max`, `Suite.grad_norm`, and `base_floor`, `patience`,
+    `grip_gain`, `reward_steps`: every gradient-steered method
     of the suite gets the same); other suites keep the defaults."""
     from dataclasses import replace
 

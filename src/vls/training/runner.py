@@ -25,6 +25,12 @@ class PolicyRunner:
         self._language: torch.Tensor | None = None  # [1, E] the instruction's embedding
         self.reset()
 
+    @property
+    def language(self) -> torch.Tensor | None:
+        """`[1, E]` the normalised embedding of the instruction set (None before one is set or
+        for a policy without language)."""
+        return self._language
+
     def set_instruction(self, text: str) -> None:
         """The instruction a language-conditioned policy reads (ignored by the others)."""
         self.instruction = text
