@@ -143,7 +143,8 @@ def test_a_pick_and_place_lifts_carries_over_the_target_at_any_height_and_releas
     red, plate, bowl = SCENE[0].xyz, SCENE[8].xyz, SCENE[9].xyz
     up = path_to(above(red, 0.12), start=red)
     assert score(place, 1, up, grip=1.0) > 0.9  # lifted clear, still held
-    assert score(place, 1, path_to(shifted(red, dx=0.1), start=red), grip=1.0) < 0.3  # dragged
+    # dragged: below the stage's reinforce threshold (0.6)
+    assert score(place, 1, path_to(shifted(red, dx=0.1), start=red), grip=1.0) < 0.6
     for dz in (0.08, 0.12, 0.20):  # however high the policy carries it, over the plate
         assert held_score(place, 2, path_to(above(plate, dz), start=above(red))) > 0.9
     assert held_score(place, 2, path_to(above(bowl, 0.10), start=above(red))) < 0.5
@@ -153,6 +154,16 @@ def test_a_pick_and_place_lifts_carries_over_the_target_at_any_height_and_releas
     assert held_score(place, 3, down, grip=there) > held_score(place, 3, down, grip=1.0) + 0.1
     # let go 15 cm up, on the way down (the policy did, on LIBERO dev seed 1022)
     assert held_score(place, 3, down, grip=there) > held_score(place, 3, down, grip=-1.0) + 0.1
+
+
+def test_the_lift_clears_where_the_object_starts_when_that_is_above_the_target():
+    """A bowl in a raised drawer, 20 cm over the plate: held where it lies is not lifted
+    (LIBERO dev seed 1020, where the lift passed at once and the carry dragged the bowl)."""
+    high = (-0.10, 0.60, 0.20)
+    scene = [Keypoint(k.id, k.label, high if k.id == 0 else k.xyz) for k in SCENE]
+    place = compile_instruction("put the red cube on the plate", scene)
+    assert score(place, 1, path_to(shifted(high, dx=0.01), start=high), grip=1.0) < 0.6
+    assert score(place, 1, path_to(above(high, 0.11), start=high), grip=1.0) > 0.9
 
 
 def test_carry_and_place_steer_the_held_object_not_the_hand():

@@ -36,6 +36,14 @@ def test_reach_touch_hold():
 def test_constraints():
     high, low = line([0, 0, 0.2], [0.1, 0, 0.2]), line([0, 0, 0.2], [0.1, 0, -0.05])
     assert P.above_plane(high, 0.0).item() > 0.99 and P.above_plane(low, 0.0).item() < 0.01
+    # golden: 8 points all 3 mm over the plane score sigmoid(0.3), whatever their number (a
+    # soft minimum put them margin * ln 8 = 2.1 cm lower: 0.14)
+    level = line([0, 0, 0.003], [0.1, 0, 0.003], n=8)
+    sig = torch.sigmoid(torch.tensor([0.3, -1.0]))
+    assert P.above_plane(level, 0.0).item() == pytest.approx(sig[0].item())
+    dip = level.clone()
+    dip[0, 3, 2] = -0.01  # one point 1 cm under it decides
+    assert P.above_plane(dip, 0.0).item() == pytest.approx(sig[1].item())
     lo, hi = torch.tensor([-0.1, -0.1, 0.0]), torch.tensor([0.2, 0.1, 0.3])
     assert P.inside_box(high, lo, hi).item() > 0.99
     assert P.inside_box(line([0, 0, 0.2], [0.5, 0, 0.2]), lo, hi).item() < 0.01

@@ -54,9 +54,11 @@ HOVER_M, BEHIND_M, HIGH_M = 0.05, 0.05, 0.25
 # A carried object is let go with its centre within OVER_M (metres, horizontally) of the
 # target's and between 1 cm and 2 * RELEASE_M - 1 cm above it (the drop is a few cm)
 OVER_M, RELEASE_M = 0.02, 0.04
-# ... and is first lifted until the hand is HOVER_M + LIFT_M over the target's height (a held
-# object hangs up to LIFT_M below the hand: a bowl held by its rim, 5 cm tall)
-LIFT_M = 0.05
+# ... and is first lifted until its centre is LIFT_M over the higher of the target's and its
+# own starting height: a bowl (5 cm tall) then clears a plate and the surface it stood on by
+# 1-2 cm. The hand 10 cm over the target (the rule before) stalled LIBERO's policy 2 cm short,
+# where it carries of itself, for 13 of the episode's 27 chunks (dev seed 1020)
+LIFT_M = 0.04
 DIAGONAL = 0.5 ** 0.5
 
 
@@ -301,9 +303,13 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
         release = f"{target} + {_vec((0, 0, RELEASE_M))}"
         return [_grasp(obj, _grasp_radius(o.label), axis),
                 # up first, clear of what stands between (the hand dragged the bowl along the
-                # table to the plate and lost it on the way: LIBERO dev seed 1021)
-                _Stage("lift", f"soft_and(rise_to(traj, {target}[2] + "
-                               f"{HOVER_M + LIFT_M:.2f}), gripper_held_closed(grip))"),
+                # table to the plate and lost it on the way: LIBERO dev seed 1021), and clear
+                # of where the object starts (its grounded height now, a literal: the tracked
+                # keypoint rises with it). Over the target alone, a bowl in a raised drawer
+                # counted as lifted where it lay and was dragged into the drawer's wall
+                # (LIBERO dev seed 1020)
+                _Stage("lift", f"soft_and(rise_to({held}, max({target}[2], {o.xyz[2]:.3f}) + "
+                               f"{LIFT_M:.2f}), gripper_held_closed(grip))"),
                 # over the target at any height above HOVER_M: a reach for one point over it
                 # held the stage below its threshold while the policy carried the bowl 5-7 cm
                 # over the plate and let it go there (LIBERO dev seed 1021)

@@ -63,8 +63,12 @@ def reach_then_hold(path: Tensor, p: Tensor, start: float = 0.5, scale: float = 
 
 
 def above_plane(path: Tensor, z: float | Tensor, margin: float = 0.01) -> Tensor:
-    """Every point stays above height z (soft: the lowest point, margin metres of softness)."""
-    low = -margin * torch.logsumexp(-path[..., 2] / margin, dim=1)  # soft min of z
+    """Every point stays above height z: sigmoid((lowest point - z) / margin), margin metres of
+    softness. The lowest point itself (its gradient reaches that point only): the soft minimum
+    `-margin * logsumexp(-z / margin)` used before sits margin * ln(T) below equal heights, so
+    8 points held 3 mm over z scored 0.14 rather than 0.57, and a bowl carried 5 cm over the
+    plate kept its carry stage below threshold for 13 chunks (LIBERO dev seed 1020)."""
+    low = path[..., 2].amin(dim=1)
     return torch.sigmoid((low - z) / margin)
 
 
