@@ -22,15 +22,16 @@ TRACE_KEYS = ("chunk", "stage", "stage_name", "reward", "lambda", "next_stage", 
 
 def test_an_episode_through_the_server_is_the_in_process_episode(server):
     _, port = server
-    ref = reference("lift-red", "position", 2, 48)
+    ref = reference("lift-red", "position", 0, 48)
     policy = connect(f"ws://127.0.0.1:{port}")
-    got = run_robot_episode(policy, "tabletop", "lift-red", "position", 2, max_steps=48)
+    got = run_robot_episode(policy, "tabletop", "lift-red", "position", 0, max_steps=48)
     close(policy)
     assert got["steps"] == ref["steps"] == 48 and got["success"] == ref["success"]
     assert np.array_equal(got["actions"], ref["actions"])
     assert [{k: s[k] for k in TRACE_KEYS} for s in got["steering"]] == \
         [{k: r[k] for k in TRACE_KEYS} for r in ref["trace"]]
-    # the replayed actions make the controller's execution events (a grasp, settled, in chunk 5)
+    # the replayed actions make the controller's execution events (a grasp, settled, in chunk 5;
+    # seed 0: seed 2 grasps in chunk 6 since above_plane judges the lowest point)
     assert any("gripper_closed" in s["events"] for s in got["steering"])
     assert all(s["episode"] == 0 and s["steered"] for s in got["steering"])
 

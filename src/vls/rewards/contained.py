@@ -169,7 +169,10 @@ class _Worker:
 
 
 _WORKER = _Worker()
-STARTUP_S = 60.0
+# s the checker may take to start (import torch) before it counts as failed: it runs our own
+# code, not the program, so waiting is safe. 60 s ran out on a busy 2-core machine (a CI run
+# with Ray workers beside two evaluation workers), and the episode lost its program
+STARTUP_S = 180.0
 
 
 def check_behaviour(source: str, keypoints: torch.Tensor, horizon: int, particles: int = BATCH,
