@@ -30,8 +30,8 @@ def test_an_episode_through_the_server_is_the_in_process_episode(server):
     assert np.array_equal(got["actions"], ref["actions"])
     assert [{k: s[k] for k in TRACE_KEYS} for s in got["steering"]] == \
         [{k: r[k] for k in TRACE_KEYS} for r in ref["trace"]]
-    # the replayed actions make the controller's execution events (a grasp, settled, in chunk 5;
-    # seed 0: seed 2 grasps in chunk 6 since above_plane judges the lowest point)
+    # the replayed actions make the controller's execution events (on seed 0, a grasp settled
+    # in chunk 5; seed 2's grasp falls in chunk 6, past these 48 steps)
     assert any("gripper_closed" in s["events"] for s in got["steering"])
     assert all(s["episode"] == 0 and s["steered"] for s in got["steering"])
 
