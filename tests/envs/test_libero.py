@@ -334,3 +334,15 @@ def test_one_short_episode_per_method(libero_policy, method):
     assert rec["instruction"].startswith("pick the akita black bowl between")
     if method != "base":
         assert rec["keypoint_source"] == "grounding" and rec["stages"] >= 1
+
+
+def test_expert_lifts_a_tilting_plate_clear_of_the_cabinet():
+    # LIBERO-PRO's goal task 4 under `task`: the plate, held by its rim, hangs 5-7 cm lower
+    # once lifted than it lay, and must still clear the cabinet's top edge on its way up there
+    from vls.envs.demos import run_expert_episode
+
+    e = LiberoEnv("libero-goal", "put-the-bowl-on-top-of-the-cabinet", "task")
+    try:
+        assert run_expert_episode(e, seed=0).success
+    finally:
+        e.close()

@@ -2,7 +2,8 @@
 
 `surface_distance(model, data, geoms, points [N, 3]) -> [N]`: each point's distance to the
 nearest surface of the geoms (analytic for spheres, capsules, cylinders and boxes; exact
-point-to-triangle for meshes; other geom types are skipped).
+point-to-triangle for meshes; other geom types are skipped); `signed=True`: negative inside a
+primitive.
 `bounding_box(model, data, geoms) -> (lo [3], hi [3])`: the world axis-aligned box of the geoms'
 vertices (primitives: the corners of their local bounding boxes); its centre is the object's
 reference centre.
@@ -58,30 +59,33 @@ def _mesh(model: Any, data: Any, g: int) -> tuple[np.ndarray, np.ndarray]:
     return world, world[f]
 
 
-def surface_distance(model: Any, data: Any, geoms: list[int], points: np.ndarray) -> np.ndarray:
+def surface_distance(model: Any, data: Any, geoms: list[int], points: np.ndarray,
+                     signed: bool = False) -> np.ndarray:
+    """With `signed`, a point inside a primitive (sphere, capsule, cylinder, box) is minus its
+    depth; mesh distances stay unsigned."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     best = np.full(len(p), np.inf)
     for g in geoms:
         t, s = model.geom_type[g], model.geom_size[g]
         q = _local(p, data, g)
         if t == _T.mjGEOM_SPHERE:
-            d = np.abs(np.linalg.norm(q, axis=1) - s[0])
+            d = np.linalg.norm(q, axis=1) - s[0]
         elif t == _T.mjGEOM_CAPSULE:
             axis = np.array([[0.0, 0.0, -s[1]]]), np.array([[0.0, 0.0, s[1]]])
-            d = np.abs(_segment_distance(q, *axis)[:, 0] - s[0])
+            d = _segment_distance(q, *axis)[:, 0] - s[0]
         elif t == _T.mjGEOM_CYLINDER:
             radial, height = np.linalg.norm(q[:, :2], axis=1) - s[0], np.abs(q[:, 2]) - s[1]
             outside = np.linalg.norm(np.maximum(np.stack([radial, height], 1), 0), axis=1)
-            d = np.where((radial < 0) & (height < 0), -np.maximum(radial, height), outside)
+            d = np.where((radial < 0) & (height < 0), np.maximum(radial, height), outside)
         elif t == _T.mjGEOM_BOX:
             e = np.abs(q) - s[:3]
             outside = np.linalg.norm(np.maximum(e, 0), axis=1)
-            d = np.where((e < 0).all(1), -e.max(1), outside)
+            d = np.where((e < 0).all(1), e.max(1), outside)
         elif t == _T.mjGEOM_MESH:
             d = triangle_distance(p, _mesh(model, data, g)[1])
         else:
             continue
-        best = np.minimum(best, d)
+        best = np.minimum(best, d if signed or t == _T.mjGEOM_MESH else np.abs(d))
     return best
 
 

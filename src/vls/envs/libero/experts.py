@@ -1,7 +1,8 @@
 """Scripted LIBERO experts from privileged simulator state, for collecting demonstrations only.
 
 A plan is read from the task's BDDL goal (`env.goal`), one skill per predicate:
-  (on A B) / (in A region)   pick A, carry it over B's body or the region's site, lower, release
+  (on A B) / (in A region)   pick A, carry it over B's body or the region's site (high enough
+                             to clear B's holder and whatever stands on the way), lower, release
   (open R)                   grasp the drawer's handle and slide it along its joint
   (turnon S) / (turnoff S)   sweep closed fingers round the stove knob's axis against its bar
   (close R)                  push a drawer in (level hand), or sweep a door shut round its hinge
@@ -28,6 +29,9 @@ from vls.envs.geometry import bounding_box
 OPEN, CLOSE = -1.0, 1.0
 HAND_OPEN_M = 0.075  # the widest object the open Panda hand takes across (it opens 8 cm)
 FINGER_DOWN_M = 0.012  # the fingertips reach this far below the grip site
+# after a drawer skill, a rim grasp may come down this far (metres) beside its point, across the
+# closing direction, and slide in: the open fingers (8 cm) keep a 5 cm rim between them
+RIM_SLIDES = (0.0, 0.02, -0.02, 0.04, -0.04)
 
 
 def _axis_angle(r: np.ndarray) -> np.ndarray:
@@ -123,7 +127,7 @@ class Scene:
         names = [n for n in (*raw.objects_dict, *raw.fixtures_dict) if n not in skip]
         geoms = [g for n in names for g in self.geoms(n)]
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        best = float(surface_distance(self.m, self.d, geoms, p).min())
+        best = float(surface_distance(self.m, self.d, geoms, p, signed=True).min())
         boxes = [bounding_box(self.m, self.d, [g]) for g in geoms if self.m.geom_type[g] == 7]
         boxes += [self.box(n) for n in names if n in raw.objects_dict]
         for lo, hi in boxes:
@@ -285,12 +289,35 @@ class Expert:
             room = min(room, self.scene.box_overlap(corners.min(0), corners.max(0), skip))
         return room
 
-    def _room_above(self, hand: np.ndarray, closing: np.ndarray, obj: str) -> float:
-        """After a drawer skill: the hand's room 10 cm above the grasp, where it comes down
-        (an open drawer may overhang the object); otherwise no constraint."""
-        if not self.after_fixture:
-            return np.inf
-        return self._hand_room(hand + [0, 0, 0.10], closing, obj, fingers=False, dense=True)
+    def _room_above(self, hand: np.ndarray, closing: np.ndarray, obj: str,
+                    slides: tuple[float, ...] = (0.0,)) -> tuple[float, np.ndarray]:
+        """(The hand's room above the grasp on its way down, the xy offset from the grasp of
+        the point where it comes down.)
+
+        Otherwise: room 5 and 10 cm over the grasp (a wine rack's slanted panel may overhang
+        the object's side), less 1 cm for the arm's sway. After a drawer skill, an open drawer
+        may overhang the object, and the hand's body, 12 cm tall, fits under it only at the
+        grasp's height: so the hand may come down beside the grasp, slid along `slides`
+        (metres across the closing direction; a rim stays between the open fingers), and
+        slide in at the grasp's height; the smallest slide with 1 cm of room 10 cm up, else
+        the roomiest. The wrist (a 6 cm square column 12 to 25 cm over the grip site) never
+        fits under an overhang."""
+        if not self.after_fixture:  # less 1 cm: the arm sways as it comes down at speed
+            return min(self._hand_room(hand + [0, 0, h], closing, obj, fingers=False)
+                       for h in (0.05, 0.10)) - 0.01, np.zeros(2)
+        wrist = self.scene.box_overlap(hand + [-0.03, -0.03, 0.12], hand + [0.03, 0.03, 0.25],
+                                       obj)
+        across = np.array([-closing[1], closing[0]])
+        best = None
+        for u in sorted(slides, key=abs):
+            off = u * across
+            room = min(wrist, self._hand_room(np.array([*(hand[:2] + off), hand[2] + 0.10]),
+                                              closing, obj, fingers=False, dense=True))
+            if best is None or room > best[0] + 1e-4:
+                best = (room, off)
+            if room >= 0.01:
+                return room, off
+        return best
 
     def _reach_cost(self, *hands: np.ndarray) -> float:
         """Metres beyond comfortable reach (0.74 m in xy from the arm's base, where the Panda
@@ -335,11 +362,11 @@ class Expert:
                 hand = np.array([*(centre[:2] + u * along), z])
                 room = min(self._hand_room(hand, closing, obj),
                            self._hand_room(at_place(hand, z), closing, at_skip, fingers=False),
-                           self._room_above(hand, closing, obj))
+                           self._room_above(hand, closing, obj)[0])
                 score = min(room, 0.015) - 2.0 * self._reach_cost(hand, at_place(hand, z))
                 if best is None or score > best[0] + 1e-4:
                     best = (score, hand)
-            return best[1], yaw
+            return best[1], yaw, np.zeros(2)
         # by the rim: the wall between the fingers, fingers closing radially, on the side with
         # the most room for the outer finger and the hand (drawers, cabinets, neighbours), within
         # reach at the grasp and at the place; after a drawer skill, the four diagonal sides too
@@ -358,18 +385,21 @@ class Expert:
                     probe = np.array([[*outer, z], [*outer, z + 0.04], [*rim, z + 0.08],
                                       [*(rim - side * 0.045), z + 0.06]])
                     hand = np.array([*rim, z])
+                    above, off = self._room_above(hand, side, obj, RIM_SLIDES)
                     room = min(s.clearance(probe, obj),
-                               self._hand_room(hand, side, obj, fingers=False),
+                               self._hand_room(hand, side, obj, fingers=False,
+                                               dense=self.after_fixture),
                                self._hand_room(at_place(hand, z), side, at_skip, fingers=False),
-                               self._room_above(hand, side, obj))
+                               above)
                     # a turn of the hand costs reach: take it only for 1 cm more room; beyond
                     # 3 cm more room is no better
                     score = min(room, 0.03) - (0.01 if turn else 0.0) \
                         - 2.0 * self._reach_cost(hand, at_place(hand, z))
                     if best is None or score > best[0]:
-                        best = (score, rim, self.yaw + turn, room)
-        _, rim, yaw, _ = best
-        return np.array([rim[0], rim[1], z]), float((yaw + np.pi / 2) % np.pi - np.pi / 2)
+                        best = (score, rim, self.yaw + turn, room, off)
+        _, rim, yaw, _, off = best
+        return (np.array([rim[0], rim[1], z]), float((yaw + np.pi / 2) % np.pi - np.pi / 2),
+                off)
 
     def _yaw_for(self, axis: np.ndarray) -> float:
         """The hand's yaw (relative to the start) that closes the fingers along `axis`."""
@@ -400,14 +430,19 @@ class Expert:
         s = self.scene
         self.down = self.pointing_down
         xy, surface = self._place_target(target, kind)
-        grasp, self.yaw = self._grasp(obj, xy, surface + 0.02, target)
+        grasp, self.yaw, off = self._grasp(obj, xy, surface + 0.02, target)
         self.grip = OPEN
-        above = grasp + [0, 0, 0.10]
+        down = grasp + [*off, 0.0]  # where the hand comes down: beside an overhang, if any
+        above = down + [0, 0, 0.10]
         if self.after_fixture:
             yield from self.move(np.array([*above[:2], max(above[2], s.hand()[2])]), tol=0.02,
                                  budget=60)
         yield from self.move(above, tol=0.02, budget=60)
-        yield from self.move(grasp, speed=0.5, tol=0.005, budget=50)
+        if off.any():  # down beside the grasp, then in under the overhang
+            yield from self.move(down, speed=0.5, tol=0.006, budget=50)
+            yield from self.move(grasp, speed=0.3, tol=0.005, budget=40)
+        else:
+            yield from self.move(grasp, speed=0.5, tol=0.005, budget=50)
         yield from self.hold(CLOSE, 12)
         escape = self._overhead_escape(obj) if self.after_fixture else None
         if escape is not None:  # slide out from under it before lifting
@@ -419,10 +454,20 @@ class Expert:
         holder = sites[target].parent_name if target in sites else target  # basket, cabinet
         top = s.box(holder)[1][2] if holder in {**raw.objects_dict, **raw.fixtures_dict} \
             else surface
-        clear = max(surface, float(top)) + 0.05 + below
+        # over the holder and over anything on the way there (a wine rack beside the stove)
+        lo, hi = s.box(obj)
+        reach = 0.5 * float(np.linalg.norm(hi[:2] - lo[:2])) + 0.02
+        on_way = self._path_top(obj, s.pos(obj)[:2], xy, reach, cap=lo[2] + 0.35)
+        clear = max(surface, float(top), on_way) + 0.05 + below
         lift = max(clear, s.hand()[2] + 0.08)
         yield from self.move(np.array([*s.hand()[:2], lift]), tol=0.015, budget=60)
-        offset = s.pos(obj)[:2] - s.hand()[:2]  # measured once lifted: after any slip
+        # an object held by its rim (a plate, a bowl) tilts as it rises: its low edge, not its
+        # bottom at the grasp, has to clear the holder
+        sag = s.hand()[2] - float(s.box(obj)[0][2]) - below
+        if sag > 0.01:
+            lift += sag
+            below += sag
+            yield from self.move(np.array([*s.hand()[:2], lift]), tol=0.015, budget=40)
 
         def over() -> np.ndarray:
             return np.array([*(xy - (s.pos(obj)[:2] - s.hand()[:2])), lift])
@@ -433,6 +478,29 @@ class Expert:
                              budget=60)
         yield from self.hold(OPEN, 10)
         yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
+
+    def _path_top(self, obj: str, start: np.ndarray, stop: np.ndarray, reach: float,
+                  cap: float) -> float:
+        """The highest top (world z, metres) of the other objects' and fixtures' collision
+        geoms (their bounding boxes) that reach within `reach` metres (xy, a square) of the
+        straight path from `start` to `stop` (xy), leaving out those whose top is above `cap`
+        (what a carry does not go over); -inf if none."""
+        s, raw = self.scene, self.env.raw
+        n = max(2, int(np.ceil(np.linalg.norm(stop - start) / 0.02)) + 1)
+        path = np.linspace(start, stop, n)
+        plo, phi = path.min(0) - reach, path.max(0) + reach
+        best = -np.inf
+        for name in (*raw.objects_dict, *raw.fixtures_dict):
+            if name == obj:
+                continue
+            for g in s.geoms(name):
+                a, b = bounding_box(s.m, s.d, [g])
+                if b[2] > cap or b[2] <= best or (a[:2] > phi).any() or (b[:2] < plo).any():
+                    continue
+                near = ((path + reach > a[:2]) & (path - reach < b[:2])).all(axis=1)
+                if near.any():
+                    best = float(b[2])
+        return best
 
     def _arc(self, centre: np.ndarray, radius: float, z: float, start: float, stop: float
              ) -> Iterator[np.ndarray]:
@@ -555,15 +623,15 @@ class Expert:
         handle = s.d.geom_xpos[gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2]
                                                   for g in gs]))]].copy()
         self.down, self.yaw, self.grip = self._level(out), 0.0, OPEN
-        far = handle + 0.15 * out
+        far = handle + 0.08 * out
         yield from self.move(far, budget=120, tol=0.01)
         # the grip site 6 mm behind the bar's centre: the pads close on the whole bar
-        yield from self.move(handle - 0.006 * out, speed=0.4, tol=0.006, budget=60)
+        yield from self.move(handle - 0.006 * out, speed=0.5, tol=0.006, budget=60)
         yield from self.hold(CLOSE, 12)
         # to the middle of the open range (its joint limit is just beyond: a target past it
         # would only stall)
         distance = abs(opened - q) + 0.005
-        yield from self.move(handle + distance * out, speed=0.4, tol=0.012, budget=80)
+        yield from self.move(handle + distance * out, speed=0.5, tol=0.012, budget=80)
         yield from self.hold(OPEN, 8)
         yield from self.move(s.hand() + 0.08 * out, budget=30)
         # up above the cabinet, so that the next skill's path does not push the drawer back

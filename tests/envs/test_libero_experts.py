@@ -1,0 +1,73 @@
+"""The LIBERO experts' geometry, on tiny MuJoCo scenes (no LIBERO install needed): the height a
+carry must clear on its way, and the room the hand has on its way down to a grasp."""
+
+from types import SimpleNamespace
+
+import mujoco
+import numpy as np
+import pytest
+
+from vls.envs.libero.experts import RIM_SLIDES, Expert, Scene
+
+BOWL = '<body name="bowl" pos="0 0 0.925"><geom type="cylinder" size="0.054 0.025"/></body>'
+
+
+def expert(boxes: dict[str, tuple[tuple[float, ...], tuple[float, ...]]],
+           after_fixture: bool = False) -> Expert:
+    """An expert over a scene of the bowl (centre (0, 0), top at 0.95 m) and fixed boxes
+    {name: (centre, half sizes)}, without LIBERO: only what its geometry reads."""
+    bodies = "".join(f'<body name="{n}" pos="{" ".join(map(str, c))}">'
+                     f'<geom type="box" size="{" ".join(map(str, h))}"/></body>'
+                     for n, (c, h) in boxes.items())
+    m = mujoco.MjModel.from_xml_string(
+        f'<mujoco><worldbody><site name="eef"/>{BOWL}{bodies}</worldbody></mujoco>')
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    raw = SimpleNamespace(objects_dict={"bowl": SimpleNamespace(root_body="bowl")},
+                          fixtures_dict={n: SimpleNamespace(root_body=n) for n in boxes},
+                          object_sites_dict={}, robots=[SimpleNamespace(eef_site_id=0)])
+    env = SimpleNamespace(model=m, data=d, raw=raw)
+    ex = Expert.__new__(Expert)  # skip the plan: these tests call the geometry directly
+    ex.env, ex.scene, ex.after_fixture = env, Scene(env), after_fixture
+    return ex
+
+
+def test_a_carry_clears_what_stands_on_its_way_and_only_that():
+    rack = ((0.15, 0.0, 1.0), (0.02, 0.1, 0.02))  # a rack across the path, its top at 1.02 m
+    start, stop = np.zeros(2), np.array([0.3, 0.0])
+    assert expert({"rack": rack})._path_top("bowl", start, stop, 0.07, cap=1.3) \
+        == pytest.approx(1.02)
+    aside = ((0.15, 0.3, 1.0), (0.02, 0.1, 0.02))  # 10 cm beside the path: 3 cm beyond reach
+    assert expert({"rack": aside})._path_top("bowl", start, stop, 0.07, cap=1.3) == -np.inf
+    # a wall too tall to carry over is left to the planner's other checks
+    assert expert({"rack": rack})._path_top("bowl", start, stop, 0.07, cap=1.0) == -np.inf
+
+
+def test_the_hand_comes_down_beside_an_overhang_and_never_puts_its_wrist_under_it():
+    grasp, closing = np.array([0.0, 0.0, 0.93]), np.array([0.0, 1.0])
+    # an open drawer's bottom, 16 cm over the grasp, over the far end of the hand's 20 cm
+    # body (closing along y) on the -x side: coming straight down, the body hits it
+    drawer = ((-0.15, 0.175, 1.095), (0.15, 0.125, 0.005))
+    room, off = expert({"drawer": drawer}, after_fixture=True)._room_above(
+        grasp, closing, "bowl", RIM_SLIDES)
+    assert room > 0 and off == pytest.approx([0.04, 0.0])  # down 4 cm to +x, slide in
+    straight, _ = expert({"drawer": drawer}, after_fixture=True)._room_above(
+        grasp, closing, "bowl")
+    assert straight < 0
+    # a shelf 24 cm over the grasp, above the hovering hand (its top 15 cm up) but where the
+    # wrist would be at the grasp: no slide helps
+    shelf = ((0.0, 0.0, 1.17), (0.02, 0.02, 0.005))
+    room, _ = expert({"shelf": shelf}, after_fixture=True)._room_above(
+        grasp, closing, "bowl", RIM_SLIDES)
+    assert room < 0
+
+
+def test_without_a_drawer_the_way_down_must_have_room_for_the_arms_sway():
+    grasp, closing = np.array([0.0, 0.0, 0.93]), np.array([0.0, 1.0])
+    free, off = expert({})._room_above(grasp, closing, "bowl")
+    assert free > 0.1 and not off.any()
+    # a rack's panel under the far end of the hand's body, 5 mm below it when the hand is 5 cm
+    # over the grasp: room to stand, not to come down swaying
+    panel = ((0.0, 0.175, 1.005), (0.1, 0.125, 0.01))
+    room, _ = expert({"panel": panel})._room_above(grasp, closing, "bowl")
+    assert room == pytest.approx(-0.005, abs=1e-6)
