@@ -147,3 +147,39 @@ def test_collect_format_lerobot_without_lerobot_is_a_clear_error(tmp_path, capsy
     assert rc == 1
     assert "--format lerobot needs LeRobot" in capsys.readouterr().err
     assert not (tmp_path / "ds").exists()  # refused before recording anything
+
+
+def test_bench_envs_closes_every_env_it_makes(monkeypatch):
+    # A LIBERO env holds its simulator and renderer (~200 MB); a suite's bench makes 50 of them
+    # and ran out of memory when none was closed
+    from types import SimpleNamespace
+
+    from vls.evaluation import bench_envs
+
+    made = []
+
+    class Env:
+        max_steps = 3
+
+        def __init__(self, task, ood):
+            self.closed = False
+            made.append(self)
+
+        def reset(self, seed):
+            return None, {}
+
+        def expert(self, seed):
+            return SimpleNamespace(get_action=lambda obs: None)
+
+        def step(self, action):
+            return None, 0.0, True, False, {}
+
+        def close(self):
+            self.closed = True
+
+    suite = SimpleNamespace(tasks={"a": None, "b": None}, ood_kinds=("none", "position"),
+                            make_env=Env)
+    monkeypatch.setattr(bench_envs, "get_suite", lambda name: suite)
+    assert bench_envs.success("fake", episodes=2) == {"a": {"none": 2, "position": 2},
+                                                       "b": {"none": 2, "position": 2}}
+    assert len(made) == 4 and all(e.closed for e in made)

@@ -48,6 +48,7 @@ def speed(suite_name: str, task: str, episodes: int = 3) -> dict[str, float]:
         cams.render(env.data)
     out["rgbd_seg_ms_per_frame"] = 1e3 * (time.perf_counter() - t0) / (10 * n_cam)
     cams.close()
+    env.close()
     return out
 
 
@@ -62,10 +63,13 @@ def success(suite_name: str, episodes: int, progress: bool = False,
         table[task] = {}
         for ood in suite.ood_kinds:
             env = suite.make_env(task, ood)
-            wins = 0
-            for s in range(episodes):
-                wins += int(bool(_rollout(env, s)[0]))
-                bar.update(1)
+            try:
+                wins = 0
+                for s in range(episodes):
+                    wins += int(bool(_rollout(env, s)[0]))
+                    bar.update(1)
+            finally:  # a LIBERO env holds its simulator and renderer: ~200 MB each, 50 a suite
+                env.close()
             table[task][ood] = wins
     bar.close()
     return table
