@@ -12,13 +12,15 @@ from vls.envs.libero.experts import RIM_SLIDES, Expert, Scene
 BOWL = '<body name="bowl" pos="0 0 0.925"><geom type="cylinder" size="0.054 0.025"/></body>'
 
 
-def expert(boxes: dict[str, tuple[tuple[float, ...], tuple[float, ...]]],
-           after_fixture: bool = False) -> Expert:
+def expert(boxes: dict[str, tuple[tuple[float, ...], ...]], after_fixture: bool = False
+           ) -> Expert:
     """An expert over a scene of the bowl (centre (0, 0), top at 0.95 m) and fixed boxes
-    {name: (centre, half sizes)}, without LIBERO: only what its geometry reads."""
-    bodies = "".join(f'<body name="{n}" pos="{" ".join(map(str, c))}">'
-                     f'<geom type="box" size="{" ".join(map(str, h))}"/></body>'
-                     for n, (c, h) in boxes.items())
+    {name: (centre, half sizes[, yaw in degrees])}, without LIBERO: only what its geometry
+    reads."""
+    bodies = "".join(f'<body name="{n}" pos="{" ".join(map(str, b[0]))}" '
+                     f'euler="0 0 {b[2] if len(b) > 2 else 0}">'
+                     f'<geom type="box" size="{" ".join(map(str, b[1]))}"/></body>'
+                     for n, b in boxes.items())
     m = mujoco.MjModel.from_xml_string(
         f'<mujoco><worldbody><site name="eef"/>{BOWL}{bodies}</worldbody></mujoco>')
     d = mujoco.MjData(m)
@@ -41,6 +43,13 @@ def test_a_carry_clears_what_stands_on_its_way_and_only_that():
     assert expert({"rack": aside})._path_top("bowl", start, stop, 0.07, cap=1.3) == -np.inf
     # a wall too tall to carry over is left to the planner's other checks
     assert expert({"rack": rack})._path_top("bowl", start, stop, 0.07, cap=1.0) == -np.inf
+    # a panel turned 45 degrees: its bounding box comes 5 cm from a short path, the panel
+    # itself no nearer than 7.8 cm
+    panel = ((0.0, 0.16, 1.0), (0.15, 0.005, 0.02), -45)
+    short = np.array([0.05, 0.0])
+    assert expert({"panel": panel})._path_top("bowl", start, short, 0.07, cap=1.3) == -np.inf
+    assert expert({"panel": panel})._path_top("bowl", start, short, 0.09, cap=1.3) \
+        == pytest.approx(1.02, abs=0.01)
 
 
 def test_the_hand_comes_down_beside_an_overhang_and_never_puts_its_wrist_under_it():

@@ -456,7 +456,7 @@ class Expert:
             else surface
         # over the holder and over anything on the way there (a wine rack beside the stove)
         lo, hi = s.box(obj)
-        reach = 0.5 * float(np.linalg.norm(hi[:2] - lo[:2])) + 0.02
+        reach = 0.5 * float(np.max(hi[:2] - lo[:2])) + 0.01  # its radius, for a bowl
         on_way = self._path_top(obj, s.pos(obj)[:2], xy, reach, cap=lo[2] + 0.35)
         clear = max(surface, float(top), on_way) + 0.05 + below
         lift = max(clear, s.hand()[2] + 0.08)
@@ -474,17 +474,23 @@ class Expert:
 
         yield from self.move(over, budget=120)
         offset = s.pos(obj)[:2] - s.hand()[:2]
-        yield from self.move(np.array([*(xy - offset), surface + below + 0.02]), speed=0.5,
-                             budget=60)
+        release = np.array([*(xy - offset), surface + below + 0.02])
+        # down at full speed to 5 cm over the release, then slowly (a carry over a tall
+        # neighbour starts 25 cm up)
+        yield from self.move(release + [0, 0, 0.05], tol=0.01, budget=40)
+        yield from self.move(release, speed=0.5, budget=40)
         yield from self.hold(OPEN, 10)
         yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
 
     def _path_top(self, obj: str, start: np.ndarray, stop: np.ndarray, reach: float,
                   cap: float) -> float:
         """The highest top (world z, metres) of the other objects' and fixtures' collision
-        geoms (their bounding boxes) that reach within `reach` metres (xy, a square) of the
-        straight path from `start` to `stop` (xy), leaving out those whose top is above `cap`
-        (what a carry does not go over); -inf if none."""
+        geoms that come within `reach` metres of the straight path from `start` to `stop`
+        (xy), measured to the geom itself at four heights from its bottom to its top (a
+        turned panel's bounding box reaches far wider than the panel), leaving out those
+        whose top is above `cap` (what a carry does not go over); -inf if none."""
+        from vls.envs.geometry import surface_distance
+
         s, raw = self.scene, self.env.raw
         n = max(2, int(np.ceil(np.linalg.norm(stop - start) / 0.02)) + 1)
         path = np.linspace(start, stop, n)
@@ -497,8 +503,8 @@ class Expert:
                 a, b = bounding_box(s.m, s.d, [g])
                 if b[2] > cap or b[2] <= best or (a[:2] > phi).any() or (b[:2] < plo).any():
                     continue
-                near = ((path + reach > a[:2]) & (path - reach < b[:2])).all(axis=1)
-                if near.any():
+                pts = np.array([[*p, z] for z in np.linspace(a[2], b[2], 4) for p in path])
+                if (surface_distance(s.m, s.d, [g], pts, signed=True) < reach).any():
                     best = float(b[2])
         return best
 
