@@ -294,8 +294,8 @@ class Expert:
         """(The hand's room above the grasp on its way down, the xy offset from the grasp of
         the point where it comes down.)
 
-        Otherwise: room 5 and 10 cm over the grasp (a wine rack's slanted panel may overhang
-        the object's side), less 1 cm for the arm's sway. After a drawer skill, an open drawer
+        Before any drawer skill: room 5 and 10 cm over the grasp (a wine rack's slanted panel
+        may overhang the object's side), less 1 cm for the arm's sway. After one, an open drawer
         may overhang the object, and the hand's body, 12 cm tall, fits under it only at the
         grasp's height: so the hand may come down beside the grasp, slid along `slides`
         (metres across the closing direction; a rim stays between the open fingers), and
