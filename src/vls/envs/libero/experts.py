@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from vls.envs.geometry import bounding_box
+from vls.envs.geometry import bounding_box, surface_distance
 
 OPEN, CLOSE = -1.0, 1.0
 HAND_OPEN_M = 0.075  # the widest object the open Panda hand takes across (it opens 8 cm)
@@ -120,8 +120,6 @@ class Scene:
         hollow shells of boxes (cans, bottles): a point inside a mesh's bounding box, or inside
         a movable object's bounding box, counts as inside, as deep as its distance to the box's
         nearest face."""
-        from vls.envs.geometry import surface_distance
-
         raw = self.env.raw
         skip = (skip,) if isinstance(skip, str) else skip
         names = [n for n in (*raw.objects_dict, *raw.fixtures_dict) if n not in skip]
@@ -448,14 +446,13 @@ class Expert:
         if escape is not None:  # slide out from under it before lifting
             yield from self.move(s.hand() + [0, 0, 0.015], speed=0.5, budget=15)
             yield from self.move(s.hand() + [*escape, 0.0], speed=0.5, budget=40)
-        lo, _ = s.box(obj)
+        lo, hi = s.box(obj)
         below = s.hand()[2] - lo[2]  # the object's bottom under the grip site
         sites, raw = self.env.raw.object_sites_dict, self.env.raw
         holder = sites[target].parent_name if target in sites else target  # basket, cabinet
         top = s.box(holder)[1][2] if holder in {**raw.objects_dict, **raw.fixtures_dict} \
             else surface
         # over the holder and over anything on the way there (a wine rack beside the stove)
-        lo, hi = s.box(obj)
         reach = 0.5 * float(np.max(hi[:2] - lo[:2])) + 0.01  # its radius, for a bowl
         on_way = self._path_top(obj, s.pos(obj)[:2], xy, reach, cap=lo[2] + 0.35)
         clear = max(surface, float(top), on_way) + 0.05 + below
@@ -489,8 +486,6 @@ class Expert:
         (xy), measured to the geom itself at four heights from its bottom to its top (a
         turned panel's bounding box reaches far wider than the panel), leaving out those
         whose top is above `cap` (what a carry does not go over); -inf if none."""
-        from vls.envs.geometry import surface_distance
-
         s, raw = self.scene, self.env.raw
         n = max(2, int(np.ceil(np.linalg.norm(stop - start) / 0.02)) + 1)
         path = np.linspace(start, stop, n)
