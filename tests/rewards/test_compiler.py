@@ -330,10 +330,37 @@ def test_open_a_drawer_and_put_something_inside():
     assert [s.gripper for s in program.stages] == [None, None, "close", None, None, "open"]
 
 
-def test_turning_the_stove_goes_to_its_knob():
-    for text in ("turn on the stove", "turn off the stove", "switch the stove on"):
+def test_turning_the_stove_pushes_its_knob_round():
+    for text, on, turn in (("turn on the stove", "on", "angle=1.0"),
+                           ("turn off the stove", "off", "angle=-1.0"),
+                           ("switch the stove on", "on", "angle=1.0")):
         program = compile_instruction(text, GOAL)
-        assert len(program.stages) == 2 and all("kp[11]" in s.source for s in program.stages)
+        assert [s.name for s in program.stages] == ["beside the knob", f"turn {on}"]
+        assert all("kp[11]" in s.source and "gripper_held_closed" in s.source
+                   for s in program.stages)
+        assert "inner=0.020" in program.stages[0].source  # beside the axis, not on it
+        assert "sweep_about" in program.stages[1].source and turn in program.stages[1].source
+    # the programs run: beside the knob from above scores, a counterclockwise sweep turns it on
+    on = compile_instruction("turn on the stove", GOAL)
+    knob = torch.tensor(GOAL[11].xyz)
+    a = torch.linspace(0.0, 1.0, 9)
+    sweep = torch.stack([knob[0] + 0.03 * torch.cos(a), knob[1] + 0.03 * torch.sin(a),
+                         torch.full_like(a, float(knob[2]) + 0.01)], dim=-1)[None]
+    closed = torch.ones(1, 8)
+    kps = torch.tensor([k.xyz for k in GOAL])
+    turn = on.stage_function(1)
+    assert turn(sweep, kps, closed) > 0.9 > 0.55 > turn(sweep.flip(1), kps, closed)  # the floor
+    assert turn(sweep, kps, -closed) < 0.1  # open fingers would straddle the bar
+    beside = torch.tensor([[*(knob[:2] + torch.tensor([0.0, 0.03])), knob[2] + 0.05],
+                           [*(knob[:2] + torch.tensor([0.0, 0.03])), knob[2] + 0.01]])
+    down = torch.lerp(beside[0], beside[1], torch.linspace(0, 1, 9)[:, None])[None]
+    above_the_axis = down - torch.tensor([0.0, 0.03, 0.0])
+    # and not hovering just outside the ring, 5 cm up, where approach_from_above alone scores
+    # 0.83 (the stage passed so on dev seed 1020)
+    hovering = (knob + torch.tensor([0.0, 0.045, 0.05])).repeat(1, 9, 1)
+    stage = on.stage_function(0)
+    assert stage(down, kps, closed) > 0.8
+    assert stage(above_the_axis, kps, closed) < 0.8 and stage(hovering, kps, closed) < 0.8
     with pytest.raises(CompileError, match="no stove knob"):
         compile_instruction("turn on the stove", GOAL[:11])
 

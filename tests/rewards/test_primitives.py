@@ -148,7 +148,7 @@ def test_every_primitive_is_batched_bounded_and_differentiable():
     p, q = torch.tensor([0.05, 0.0, 0.0]), torch.tensor([0.2, 0.1, 0.3])
     rewards = [P.reach(path, p), P.touch(path, p), P.reach_then_hold(path, p),
                P.above_plane(path, -0.1), P.approach_from_above(path, p), P.over(path, p),
-               P.inside_box(path, -q, q),
+               P.inside_box(path, -q, q), P.sweep_about(path, p, 0.03, 1.0),
                P.away_from(path, p), P.move_along(path, q, 0.05), P.smoothness(path),
                P.soft_and(P.reach(path, p), P.touch(path, q)), P.soft_or(P.reach(path, q)),
                P.closeness(P.dist_mean(path, p)), P.squash(P.dist_min(path, q))]
@@ -254,3 +254,44 @@ def test_the_gripper_stays_open_off_the_rim_spots():
     assert r(at_rim, torch.tensor([[-1.0] * 6 + [1.0] * 2])) > 0.9  # shut at the rim: free
     # open_until_near's 8 cm ball let the fingers shut 7 cm out (LIBERO dev seed 1020)
     assert P.gripper_open_until_near(beside, shut, bowl, radius=0.08).item() > 0.5
+
+
+def arc(p, radius, a0, a1, n=9, z=0.0):
+    """[1, n, 3] path along the circle of `radius` round p's vertical axis, angles a0 -> a1."""
+    a = torch.linspace(a0, a1, n)
+    return torch.stack([p[0] + radius * torch.cos(a), p[1] + radius * torch.sin(a),
+                        torch.full_like(a, float(p[2]) + z)], dim=-1)[None]
+
+
+def smooth(s):
+    """sweep_about's smooth clamp of the swept share to [0, 1]."""
+    return (math.log1p(math.exp(10 * s)) - math.log1p(math.exp(10 * (s - 1)))) / 10
+
+
+def test_sweep_about_pays_for_the_turn_in_its_direction_on_its_circle():
+    p = torch.tensor([0.1, -0.2, 0.9])
+    # a counterclockwise quarter turn on the circle: the whole angle, golden numbers
+    ccw = P.sweep_about(arc(p, 0.03, 0.0, math.pi / 2), p, 0.03, math.pi / 2)
+    assert ccw.item() == pytest.approx(0.25 + 0.75 * smooth(1.0), abs=1e-4)
+    half = P.sweep_about(arc(p, 0.03, 0.0, math.pi / 4), p, 0.03, math.pi / 2)
+    assert half.item() == pytest.approx(0.25 + 0.75 * smooth(0.5), abs=1e-4)
+    # the same turn clockwise is asked for by a negative angle, and the wrong way earns the floor
+    assert P.sweep_about(arc(p, 0.03, 0.0, -math.pi / 2), p, 0.03, -math.pi / 2).item() \
+        == pytest.approx(ccw.item(), abs=1e-6)
+    back = P.sweep_about(arc(p, 0.03, 0.0, -math.pi / 2), p, 0.03, math.pi / 2)
+    assert back.item() == pytest.approx(0.25 + 0.75 * smooth(-1.0), abs=1e-4) and back < 0.26
+    # across the angle's wrap (pi -> -pi) the turn is counted, not the jump
+    across = P.sweep_about(arc(p, 0.03, 3 * math.pi / 4, 5 * math.pi / 4), p, 0.03, math.pi / 2)
+    assert across.item() == pytest.approx(ccw.item(), abs=1e-5)
+    # off the circle (2 cm out, or 2 cm high) the score falls by exp(-0.02 / scale)
+    wide = P.sweep_about(arc(p, 0.05, 0.0, math.pi / 2), p, 0.03, math.pi / 2)
+    high = P.sweep_about(arc(p, 0.03, 0.0, math.pi / 2, z=0.02), p, 0.03, math.pi / 2)
+    for r in (wide, high):
+        assert r.item() == pytest.approx(ccw.item() * math.exp(-1.0), rel=1e-4)
+    # a hand at rest on the circle is pulled round it, counterclockwise
+    still = arc(p, 0.03, 0.0, 0.0).requires_grad_(True)
+    (g,) = torch.autograd.grad(P.sweep_about(still + 1e-4 * torch.randn(1, 9, 3), p, 0.03,
+                                             1.0).sum(), still)
+    assert g[0, -1, 1] > 0 and torch.isfinite(g).all()  # the end, at angle 0, is pushed to +y
+    with pytest.raises(ValueError, match="non-zero angle"):
+        P.sweep_about(still, p, 0.03, 0.0)

@@ -59,6 +59,15 @@ OVER_M, RELEASE_M = 0.02, 0.04
 # 1-2 cm. The hand 10 cm over the target (the rule before) stalled LIBERO's policy 2 cm short,
 # where it carries of itself, for 13 of the episode's 27 chunks (dev seed 1020)
 LIFT_M = 0.04
+# A stove's knob is turned by pushing its bar round with the closed fingers: the hand comes
+# down beside the knob's keypoint, KNOB_M out from its axis (a knob in the views is 8-10 cm
+# across, its bar reaching out to about half that), and sweeps round the axis by TURN_RAD
+# radians a chunk. "On" is counterclockwise seen from above, the common convention for stove
+# knobs (world knowledge, not read from the scene: a knob that turns the other way would be
+# pushed against its stop); "off" is clockwise. The sweep runs KNOB_LIFT_M over the keypoint
+# (the middle of the bar the views show), so the fingertips, which hang below the tool centre,
+# clear the knob's hub: at the keypoint's height the hand stuck 6 cm out (dev seed 1020)
+KNOB_M, TURN_RAD, KNOB_LIFT_M = 0.03, 1.0, 0.01
 DIAGONAL = 0.5 ** 0.5
 
 
@@ -271,15 +280,22 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
 
     m = re.match(r"(?:turn|switch)\s+(?P<on>on|off)\s+(?:the\s+)?(?:stove|burner|cooktop)$", t) \
         or re.match(r"(?:turn|switch)\s+(?:the\s+)?(?:stove|burner|cooktop)\s+(?P<on>on|off)$", t)
-    if m:  # the hand to the stove's knob, from above; the turn itself is the policy's (which
-        # way the knob turns for on is not in the keypoints)
+    if m:  # beside the knob from above, the fingers closed, then round its axis
         knob = scene.find("knob")
         if knob is None:
             raise CompileError(f"no stove knob in the scene; keypoints: {scene.labels()}")
-        at = kp.format(knob.id)
-        return [_Stage("over the knob", f"reach(traj, {at} + {_vec((0, 0, HOVER_M))}, "
-                                        "scale=0.04)"),
-                _Stage(f"turn {m['on']}", f"reach(traj, {at}, scale=0.02)")]
+        at, turn = kp.format(knob.id), TURN_RAD if m["on"] == "on" else -TURN_RAD
+        ring = f"radius={KNOB_M + 0.01:.3f}, inner={KNOB_M - 0.01:.3f}"
+        # beside it means down at its bar's height too: outside the ring approach_from_above
+        # accepts a hand hovering HOVER_M over the knob, and the stage (with no gripper event to
+        # end it) passed with the hand 4 cm above (LIBERO dev seed 1020)
+        low = f"closeness(torch.relu(traj[:, -1, 2] - {at}[2] - {2 * KNOB_LIFT_M:.3f}), 0.01)"
+        return [_Stage("beside the knob", f"soft_and(approach_from_above(traj, {at}, "
+                                          f"height={HOVER_M}, scale=0.01, {ring}), {low}, "
+                                          "gripper_held_closed(grip))"),
+                _Stage(f"turn {m['on']}", f"soft_and(sweep_about(traj, {at}, radius={KNOB_M}, "
+                                          f"angle={turn}, height={KNOB_LIFT_M}), "
+                                          "gripper_held_closed(grip))")]
 
     m = re.match(r"(?:move|bring|take) the (?:gripper|hand|arm|end effector) to\s+(?P<obj>.+)", t)
     if m:

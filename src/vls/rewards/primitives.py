@@ -180,6 +180,30 @@ def move_along(path: Tensor, direction: Tensor, distance: float, scale: float = 
     return closeness((moved - distance).abs(), scale)
 
 
+def sweep_about(path: Tensor, p: Tensor, radius: float, angle: float, height: float = 0.0,
+                scale: float = 0.02) -> Tensor:
+    """Go round p's vertical axis: every point after the first keeps `radius` metres from the
+    axis horizontally at p's height + `height`, and the path's angle about the axis advances by
+    `angle` radians (> 0: counterclockwise seen from above, < 0: clockwise), as a hand pushing a
+    knob's bar round does. exp(-mean distance from that circle / scale), times the share of
+    `angle` swept, floored at 0.25 so that the circle still pulls a hand that does not turn
+    (a smooth clamp to [0, 1]: a step back costs, a step past `angle` earns nothing)."""
+    if angle == 0:
+        raise ValueError("sweep_about needs a non-zero angle")
+    off = path[..., :2] - p[:2]  # [B, P, 2]
+    theta = torch.atan2(off[..., 1], off[..., 0])
+    step = theta[:, 1:] - theta[:, :-1]
+    step = torch.atan2(torch.sin(step), torch.cos(step))  # wrapped to (-pi, pi]: no jump at pi
+    share = step.sum(dim=1) / angle
+    beta = 10.0
+    share = (torch.nn.functional.softplus(beta * share)
+             - torch.nn.functional.softplus(beta * (share - 1.0))) / beta
+    ring = torch.linalg.vector_norm(off[:, 1:], dim=-1) - radius
+    dz = path[:, 1:, 2] - p[2] - height
+    on = closeness(torch.sqrt(ring ** 2 + dz ** 2 + 1e-12).mean(dim=1), scale)
+    return on * (0.25 + 0.75 * share)
+
+
 def gripper_closed_at_end(grip: Tensor, sharpness: float = 5.0) -> Tensor:
     """The last gripper command is 'close' (> 0)."""
     return torch.sigmoid(sharpness * grip[:, -1])
@@ -317,7 +341,7 @@ def soft_or(*rewards: Tensor) -> Tensor:
 
 PRIMITIVES = {f.__name__: f for f in (
     dist_end, dist_min, dist_mean, closeness, squash, reach, touch, reach_then_hold, above_plane,
-    approach_from_above, rise_to, over, inside_box, away_from, move_along, gripper_closed_at_end,
-    gripper_open_at_end, gripper_held_closed, gripper_open_until_near, gripper_closes_at,
-    gripper_shuts_there, gripper_opens_there, gripper_open_elsewhere, gripper_closed_until_near,
-    smoothness, soft_and, soft_or)}
+    approach_from_above, rise_to, over, inside_box, away_from, move_along, sweep_about,
+    gripper_closed_at_end, gripper_open_at_end, gripper_held_closed, gripper_open_until_near,
+    gripper_closes_at, gripper_shuts_there, gripper_opens_there, gripper_open_elsewhere,
+    gripper_closed_until_near, smoothness, soft_and, soft_or)}
