@@ -331,15 +331,15 @@ def test_open_a_drawer_and_put_something_inside():
 
 
 def test_turning_the_stove_pushes_its_knob_round():
-    for text, on, turn in (("turn on the stove", "on", "angle=1.0"),
-                           ("turn off the stove", "off", "angle=-1.0"),
-                           ("switch the stove on", "on", "angle=1.0")):
+    for text, word, angle in (("turn on the stove", "on", "angle=1.0"),
+                              ("turn off the stove", "off", "angle=-1.0"),
+                              ("switch the stove on", "on", "angle=1.0")):
         program = compile_instruction(text, GOAL)
-        assert [s.name for s in program.stages] == ["beside the knob", f"turn {on}"]
+        assert [s.name for s in program.stages] == ["beside the knob", f"turn {word}"]
         assert all("kp[11]" in s.source and "gripper_held_closed" in s.source
                    for s in program.stages)
         assert "inner=0.020" in program.stages[0].source  # beside the axis, not on it
-        assert "sweep_about" in program.stages[1].source and turn in program.stages[1].source
+        assert "sweep_about" in program.stages[1].source and angle in program.stages[1].source
     # the programs run: beside the knob from above scores, a counterclockwise sweep turns it on
     on = compile_instruction("turn on the stove", GOAL)
     knob = torch.tensor(GOAL[11].xyz)

@@ -290,8 +290,8 @@ def test_sweep_about_pays_for_the_turn_in_its_direction_on_its_circle():
         assert r.item() == pytest.approx(ccw.item() * math.exp(-1.0), rel=1e-4)
     # a hand at rest on the circle is pulled round it, counterclockwise
     still = arc(p, 0.03, 0.0, 0.0).requires_grad_(True)
-    (g,) = torch.autograd.grad(P.sweep_about(still + 1e-4 * torch.randn(1, 9, 3), p, 0.03,
-                                             1.0).sum(), still)
+    jitter = 1e-4 * torch.randn(1, 9, 3, generator=torch.Generator().manual_seed(0))
+    (g,) = torch.autograd.grad(P.sweep_about(still + jitter, p, 0.03, 1.0).sum(), still)
     assert g[0, -1, 1] > 0 and torch.isfinite(g).all()  # the end, at angle 0, is pushed to +y
     with pytest.raises(ValueError, match="non-zero angle"):
         P.sweep_about(still, p, 0.03, 0.0)
