@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The LIBERO-PRO table (issue 19) from one frozen commit: libero-spatial under `position` (or
-# OOD=task), test seeds 2000-2019, grounded keypoints, the bundled libero-spatial-diffusion.
+# The LIBERO-PRO table (issue 19) from one frozen commit: one suite (SUITE, default
+# libero-spatial) under `position` (or OOD=task), test seeds 2000-2019, grounded keypoints, the
+# suite's bundled policy (POLICY, default <suite>-diffusion).
 # base, no-prior and vls in passes of 2, 5, 10, 20 episodes per task; the baselines (itps,
 # dynaguide: BASELINES=) in passes up to 10, so a run stopped anywhere is balanced across tasks;
 # every pass resumes the folder (nothing done is repeated).
@@ -13,6 +14,8 @@ cd "$(dirname "$0")/.."
 CODE=${CODE:?set CODE to a worktree of the commit the table runs on}
 OUT=${OUT:-runs/tables/libero-spatial-position}
 OOD=${OOD:-position}
+SUITE=${SUITE:-libero-spatial}
+POLICY=${POLICY:-$SUITE-diffusion}
 METHODS=${METHODS:-base,no-prior,vls}
 BASELINES=${BASELINES:-itps,dynaguide}
 export OMP_NUM_THREADS=1 PYTHONPATH="$CODE/src"
@@ -20,8 +23,8 @@ mkdir -p "$(dirname "$OUT")"
 for n in 2 5 10 20; do
   methods=$METHODS
   if [ -n "$BASELINES" ] && [ "$n" -le 10 ]; then methods="$METHODS,$BASELINES"; fi
-  .venv/bin/python -m vls.cli eval --suite libero-spatial --tasks all --ood "$OOD" \
-    --methods "$methods" --episodes $n --seed 2000 --policy libero-spatial-diffusion \
+  .venv/bin/python -m vls.cli eval --suite "$SUITE" --tasks all --ood "$OOD" \
+    --methods "$methods" --episodes $n --seed 2000 --policy "$POLICY" \
     --keypoints grounding --workers "${WORKERS:-2}" --out "$OUT" --json > "$OUT-$n.json" \
     2> "$OUT-$n.err"
   echo "done $OUT $n $(date)" >> "$(dirname "$OUT")/progress.txt"

@@ -177,3 +177,21 @@ def test_itps_objective_is_one_reach_to_the_instruction_s_target():
     blue = next(k.id for k in table if k.label == "blue cube")
     assert len(itps.stages) == 1 and f"kp[{blue}]" in itps.stages[0].source
     assert itps.stages[0].advance == 1.0 and itps.stages[0].reinforce == 0.0  # never switches
+
+
+def test_the_offline_compiler_reads_every_grounded_keypoint(monkeypatch):
+    """The compiler takes a tall object's grasp and release heights from its surface points
+    (`compiler._Scene.half_height`): the table it gets must hold them, as a VLM's does."""
+    import vls.evaluation.episode as episode
+
+    class Seen(Exception):
+        pass
+
+    def source(env, suite, keypoints, kinds):
+        raise Seen(kinds)
+
+    monkeypatch.setattr(episode, "keypoint_source", source)
+    spec = EpisodeSpec("tabletop", "lift-red", "position", 3, "vls", POLICY, keypoints="grounding")
+    with pytest.raises(Seen) as seen:
+        episode._reasoning(spec, get_method("vls"), None, None, "lift the red cube", {})
+    assert seen.value.args[0] == ("centre", "surface")

@@ -222,6 +222,70 @@ def test_grasp_wants_open_fingers_down_to_the_cube_and_lift_wants_them_shut():
         program, 1, up, -torch.ones(1, 16)) + 0.3
 
 
+def test_a_narrow_object_is_shut_on_at_its_keypoint_not_left_open():
+    """The narrow grasp asks for the close where the hand is at the object: with the fingers
+    open all the way down and at the cube it scores less than with a close at the bottom (the
+    policy's close never came under a shifted layout); the close is not asked for on the way."""
+    program = compile_instruction("lift the red cube", SCENE)
+    red = SCENE[0].xyz
+    descent = down_to(red)
+    open_all = -torch.ones(1, 16)
+    shut_at_bottom = torch.cat([-torch.ones(1, 13), torch.ones(1, 3)], dim=1)
+    assert score_with(program, 0, descent, shut_at_bottom) > score_with(
+        program, 0, descent, open_all) + 0.08
+    hover = path_to(above(red), start=(0.0, 0.45, 0.2))  # never within 2 cm: not judged
+    assert score_with(program, 0, hover, open_all) > score_with(
+        program, 0, hover, torch.ones(1, 16))
+    assert "gripper_shuts_there" in program.stages[0].source
+
+
+def test_a_tall_object_is_grasped_near_its_top_a_short_one_at_its_keypoint():
+    """A bottle's keypoint is the middle of the face the camera sees, 8 cm under its top (the
+    grounded table of libero-goal dev seed 1021): the grasp point is raised to TOP_M under its
+    highest surface point. A cube's top face is level with that point: no raise; a table
+    without surface points (the oracle's) grasps at the keypoint."""
+    bottle = [Keypoint(0, "wine bottle 1", (-0.088, -0.001, 0.980)),
+              Keypoint(1, "wine bottle 1 point 1", (-0.100, -0.012, 0.981)),
+              Keypoint(2, "wine bottle 1 point 2", (-0.090, 0.004, 1.057)),
+              Keypoint(3, "wine rack 1", (0.039, -0.187, 1.049))]
+    program = compile_instruction("put the wine bottle on the rack", bottle)
+    assert "kp[0] + torch.tensor([0.000, 0.000, 0.052])" in program.stages[0].source
+    kp = program.keypoint_tensor()
+    top = kp[0] + torch.tensor([0.0, 0.0, 0.052])
+    at_top, at_middle = (score_with(program, 0, down_to(tuple(p.tolist())),
+                                    torch.cat([-torch.ones(1, 13), torch.ones(1, 3)], dim=1))
+                         for p in (top, kp[0]))
+    assert at_top > at_middle + 0.2  # the hand whose palm stops on the top scores there
+    # and it is set down with its centre half its height (7.7 cm) over the target, not the
+    # 4 cm of a bowl's: raised by 7.7 - 2.5 cm in the lift, carry and place
+    names = [st.name for st in program.stages]
+    place = program.stages[names.index("place")].source
+    assert "kp[3] + torch.tensor([0.000, 0.000, 0.092])" in place  # the release point
+    assert "height=0.102, ceiling=0.252" in program.stages[names.index("carry")].source
+    cube = [Keypoint(0, "red cube", (0.0, 0.6, 0.02)),
+            Keypoint(1, "red cube point 1", (0.01, 0.6, 0.045)),
+            Keypoint(2, "plate", (0.2, 0.6, 0.0))]
+    for table in (cube, [cube[0], Keypoint(1, "plate", (0.2, 0.6, 0.0))]):
+        cube_program = compile_instruction("put the red cube on the plate", table)
+        source = cube_program.stages[0].source
+        assert "torch.tensor" not in source.split("approach_from_above")[1].split(",")[0]
+        assert "torch.tensor([0.000, 0.000, 0.040])" in cube_program.stages[-1].source
+
+
+def test_the_carry_holds_the_object_over_the_target_but_not_far_above_it():
+    program = compile_instruction("put the red cube on the plate", SCENE)
+    carry = [s.name for s in program.stages].index("carry")
+    kp = program.keypoint_tensor()
+    plate = next(k.id for k in SCENE if k.label == "plate")
+    # the hand holds the cube 12 cm up, 10 cm aside: the held path is the hand's
+    start = (float(kp[plate][0]) + 0.10, float(kp[plate][1]), float(kp[plate][2]) + 0.12)
+
+    def at(height):
+        end = (float(kp[plate][0]), float(kp[plate][1]), float(kp[plate][2]) + height)
+        return held_score(program, carry, path_to(end, start=start))
+    assert at(0.10) > 0.9 and at(0.29) < at(0.10) - 0.3  # 29 cm up: the trace's bottle
+
+
 def test_part_pushes_follow_the_moving_handle():
     """The slide and lever-down targets are made from the part's keypoint, which the controller
     renews every chunk: as the part moves the target moves with it."""
@@ -361,6 +425,11 @@ def test_turning_the_stove_pushes_its_knob_round():
     stage = on.stage_function(0)
     assert stage(down, kps, closed) > 0.8
     assert stage(above_the_axis, kps, closed) < 0.8 and stage(hovering, kps, closed) < 0.8
+    # out beyond the dial's edge the hand is asked over it, not down beside it: low there, it
+    # stood against the dial 6.6 cm out for 10-20 chunks (dev seeds 1020-1021)
+    out_low = (knob + torch.tensor([-0.066, 0.0, 0.005])).repeat(1, 9, 1)
+    out_high = (knob + torch.tensor([-0.066, 0.0, 0.05])).repeat(1, 9, 1)
+    assert stage(out_high, kps, closed) > stage(out_low, kps, closed)
     with pytest.raises(CompileError, match="no stove knob"):
         compile_instruction("turn on the stove", GOAL[:11])
 
@@ -386,7 +455,7 @@ def test_a_bowl_is_grasped_anywhere_on_its_rim_a_cube_at_its_centre():
     red = SCENE[0].xyz
     beside = score(cube, 0, down_to((red[0] + 0.045, red[1], red[2])))
     assert beside < 0.5 < score(cube, 0, down_to(red))  # 4.5 cm off a cube is a miss
-    assert "radius" not in cube.stages[0].source
+    assert "inner" not in cube.stages[0].source  # no rim: the cube's centre
 
 
 # Words of the held-out phrasings (the tabletop `instruction` perturbation) that no training

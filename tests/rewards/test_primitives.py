@@ -194,6 +194,14 @@ def test_over_is_anywhere_above_the_target_within_its_radius():
     path = line([0.3, 0.0, 0.2], [0.1, 0.0, 0.02], n=9).requires_grad_(True)
     P.over(path, plate).sum().backward()
     assert path.grad[0, -1, 0] < 0 and path.grad[0, -1, 2] > 0  # ascent: towards it and up
+    # with a ceiling, 3 cm above it costs what 3 cm below the floor does, and ascent is down
+    capped = lambda end: P.over(line([0.3, 0.0, 0.2], end, n=9), plate, radius=0.045,  # noqa
+                                height=0.05, ceiling=0.20).item()
+    assert capped([0.0, 0.0, 0.15]) > 0.99
+    assert capped([0.0, 0.0, 0.23]) == pytest.approx(math.exp(-1.0), abs=0.01)
+    high = line([0.3, 0.0, 0.2], [0.0, 0.0, 0.29], n=9).requires_grad_(True)
+    P.over(high, plate, ceiling=0.20).sum().backward()
+    assert high.grad[0, -1, 2] < 0
 
 
 def test_gripper_opens_there_asks_the_actions_over_the_target_to_open():

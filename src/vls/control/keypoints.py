@@ -52,9 +52,9 @@ class GroundedKeypoints:
 
     `views()` returns the current calibrated frames (e.g. the simulator's cameras); `labels` the
     objects to ground (None: whatever the segmenter finds). `table()` grounds and returns the
-    keypoint table: with `kinds=("centre",)` one keypoint per object under its label (what the
-    offline compiler reads), with `("centre", "surface")` ReKep's full set (what a VLM reads
-    from the annotated image). `positions()` tracks them on fresh views.
+    keypoint table: with `kinds=("centre",)` one keypoint per object under its label, with
+    `("centre", "surface")` ReKep's full set (what a VLM reads from the annotated image, and
+    the offline compiler). `positions()` tracks them on fresh views.
     """
 
     def __init__(self, grounder: Any, views: Any, labels: list[str] | None = None,

@@ -198,8 +198,9 @@ def _reasoning(spec: EpisodeSpec, method: Any, env: Any, ckpt: Any, instruction:
         return _dynaguide(spec, ckpt, record)
     if not method.steered:
         return _Steering()
-    # a model reads all grounded keypoints off the image; the compiler one per object
-    kinds = ("centre",) if spec.vlm == "offline" else ("centre", "surface")
+    # all grounded keypoints, as a model reads them off the image: the compiler, too, takes a
+    # tall object's grasp height from its surface points (`compiler._Scene.grasp_raise`)
+    kinds = ("centre", "surface")
     source, kp_cams = keypoint_source(env, spec.suite, spec.keypoints, kinds)
     # the protocol's label: exact simulator keypoints are an oracle, RGB-D grounding is not
     record["keypoint_source"] = "oracle" if spec.keypoints == "state" else "grounding"

@@ -59,6 +59,12 @@ OVER_M, RELEASE_M = 0.02, 0.04
 # 1-2 cm. The hand 10 cm over the target (the rule before) stalled LIBERO's policy 2 cm short,
 # where it carries of itself, for 13 of the episode's 27 chunks (dev seed 1020)
 LIFT_M = 0.04
+# The heights over a target (HOVER_M, RELEASE_M, the place's 3 cm) are those of an object's
+# centre SET_M (metres) over its bottom: a bowl, 5 cm tall
+SET_M = 0.025
+# ... carried over it at most CEILING_M above it (about the height of the tallest thing a hand
+# carries, a bottle: 16 cm in the views, with a few cm to spare)
+CEILING_M = 0.20
 # A stove's knob is turned by pushing its bar round with the closed fingers: the hand comes
 # down beside the knob's keypoint, KNOB_M out from its axis (a knob in the views is 8-10 cm
 # across, its bar reaching out to about half that), and sweeps round the axis by TURN_RAD
@@ -68,6 +74,13 @@ LIFT_M = 0.04
 # (the middle of the bar the views show), so the fingertips, which hang below the tool centre,
 # clear the knob's hub: at the keypoint's height the hand stuck 6 cm out (dev seed 1020)
 KNOB_M, TURN_RAD, KNOB_LIFT_M = 0.03, 1.0, 0.01
+# A narrow object (one the open hand spans) is grasped where the hand is within SHUT_M (metres,
+# horizontally and in height) of its keypoint: about half a finger pad's length, and the
+# distance within which the fingers may start to close (`gripper_open_until_near`'s default)
+SHUT_M = 0.02
+# ... and a tall one with its finger pads (about 2 cm long) TOP_M below its visible top: on the
+# object's upper part with a centimetre and a half to spare, the palm clear of the top
+TOP_M = 0.025
 DIAGONAL = 0.5 ** 0.5
 
 
@@ -213,6 +226,20 @@ class _Scene:
                                f"{self.labels()}")
         return cands
 
+    def half_height(self, obj: Keypoint) -> float:
+        """How far (metres) the highest of the object's grounded surface points lies over its
+        keypoint, the centre of its visible box: half its height. 0 for a table without
+        surface points (the oracle's)."""
+        parts = [k.xyz[2] for k in self.kps if k.label.startswith(f"{obj.label} point ")]
+        return max(0.0, max(parts, default=obj.xyz[2]) - obj.xyz[2])
+
+    def grasp_raise(self, obj: Keypoint) -> float:
+        """How far over its keypoint (metres) a narrow object is grasped: TOP_M below its top,
+        where that is above the keypoint (a tall bottle's keypoint lies 8 cm under its top,
+        and the hand, coming from above, stopped with its palm on the top); 0 for objects
+        shorter than that."""
+        return max(0.0, self.half_height(obj) - TOP_M)
+
     def find(self, *nouns: str) -> Keypoint | None:
         for noun in nouns:
             found = self.matches(noun)
@@ -232,12 +259,15 @@ def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[flo
     return tuple(v / n for v in d) if n > 1e-6 else tuple(default)
 
 
-def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None) -> _Stage:
-    """Down onto `obj` from above with the fingers open until they are around it; the policy
-    closes them (the stage ends with the close). `radius`: a wide object's (`WIDE`) hand may end
-    anywhere on its rim: horizontally between RIM_INNER * radius and radius from its centre
-    (its middle holds nothing between the fingers); with the robot's closing `axis` (xy), only
-    on the rim's two sides along it, where the fingers close across the wall."""
+def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
+           raise_by: float = 0.0) -> _Stage:
+    """Down onto `obj` from above with the fingers open until they are around it, and shut
+    there (the stage ends with the close). A narrow object is taken `raise_by` metres over
+    its keypoint (`_Scene.grasp_raise`: a tall one near its top). `radius`: a wide object's
+    (`WIDE`) hand may end anywhere on its rim: horizontally between RIM_INNER * radius and
+    radius from its centre (its middle holds nothing between the fingers); with the robot's
+    closing `axis` (xy), only on the rim's two sides along it, where the fingers close across
+    the wall."""
     if radius > 0:  # ... and shuts there: at a rim the policy's own close may not come
         inner = RIM_INNER * radius
         ring = f"radius={radius:.3f}, inner={inner:.3f}"
@@ -249,8 +279,17 @@ def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None) -
         return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
                                f"scale=0.02, {ring}), {opened}, "
                                f"gripper_shuts_there(traj, grip, {obj}, {ring}))", "close")
-    return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
-                           f"scale=0.02), gripper_open_until_near(traj, grip, {obj}))", "close")
+    # a narrow object is taken at its keypoint: open until within SHUT_M of it, shut within
+    # it. Left to the policy, the close never came under a shifted layout (LIBERO goal, dev
+    # seed 1020: the hand 1-2 cm from the wine bottle's centre for 5 chunks, fingers open). The
+    # two gripper terms are one factor of the mean, so a path that is never at the object
+    # scores as before (a third factor of 1 would dilute the approach's and advance the stage
+    # from farther off)
+    at = f"({obj} + {_vec((0, 0, raise_by))})" if raise_by > 0 else obj
+    return _Stage("grasp", f"soft_and(approach_from_above(traj, {at}, height=0.05, "
+                           f"scale=0.02), gripper_open_until_near(traj, grip, {at}, "
+                           f"radius={SHUT_M}) * gripper_shuts_there(traj, grip, {at}, "
+                           f"radius={SHUT_M}, height={SHUT_M}))", "close")
 
 
 def _grasp_radius(label: str) -> float:
@@ -288,8 +327,14 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
         ring = f"radius={KNOB_M + 0.01:.3f}, inner={KNOB_M - 0.01:.3f}"
         # beside it means down at its bar's height too: outside the ring approach_from_above
         # accepts a hand hovering HOVER_M over the knob, and the stage (with no gripper event to
-        # end it) passed with the hand 4 cm above (LIBERO dev seed 1020)
-        low = f"closeness(torch.relu(traj[:, -1, 2] - {at}[2] - {2 * KNOB_LIFT_M:.3f}), 0.01)"
+        # end it) passed with the hand 4 cm above (LIBERO dev seed 1020). Asked only within the
+        # ring: asked everywhere, it brought the hand down beside the knob's dial (8-10 cm
+        # across in the views) and held it against the dial's edge, 6.6 cm out, for 10-20
+        # chunks (dev seeds 1020-1021), where it must come over the dial to the bar on top
+        inside = (f"torch.sigmoid(({KNOB_M + 0.01:.3f} - torch.linalg.vector_norm("
+                  f"traj[:, -1, :2] - {at}[:2], dim=-1)) / 0.005)")
+        low = (f"closeness(torch.relu(traj[:, -1, 2] - {at}[2] - {2 * KNOB_LIFT_M:.3f}) * "
+               f"{inside}, 0.01)")
         return [_Stage("beside the knob", f"soft_and(approach_from_above(traj, {at}, "
                                           f"height={HOVER_M}, scale=0.01, {ring}), {low}, "
                                           "gripper_held_closed(grip))"),
@@ -316,8 +361,13 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
         # and a bowl held by its rim hangs 4-5 cm beside the hand (dev seed 1021: released over
         # the plate by the hand, it came to rest 4 cm off its centre)
         held = f"(traj + ({obj} - traj[:, :1]))"
-        release = f"{target} + {_vec((0, 0, RELEASE_M))}"
-        return [_grasp(obj, _grasp_radius(o.label), axis),
+        # heights over the target are the centre's: a taller object than SET_M's is set down
+        # with its centre higher by the difference of half heights (a bottle's is 8 cm: its
+        # centre 4 cm over the target could never come, and the release never did: goal dev
+        # seeds 1020-1021)
+        up = max(0.0, scene.half_height(o) - SET_M)
+        release = f"{target} + {_vec((0, 0, RELEASE_M + up))}"
+        return [_grasp(obj, _grasp_radius(o.label), axis, scene.grasp_raise(o)),
                 # up first, clear of what stands between (the hand dragged the bowl along the
                 # table to the plate and lost it on the way: LIBERO dev seed 1021), and clear
                 # of where the object starts (its grounded height now, a literal: the tracked
@@ -325,16 +375,19 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
                 # counted as lifted where it lay and was dragged into the drawer's wall
                 # (LIBERO dev seed 1020)
                 _Stage("lift", f"soft_and(rise_to({held}, max({target}[2], {o.xyz[2]:.3f}) + "
-                               f"{LIFT_M:.2f}), gripper_held_closed(grip))"),
-                # over the target at any height above HOVER_M: a reach for one point over it
-                # held the stage below its threshold while the policy carried the bowl 5-7 cm
-                # over the plate and let it go there (LIBERO dev seed 1021)
+                               f"{LIFT_M + up:.3f}), gripper_held_closed(grip))"),
+                # over the target anywhere between HOVER_M and CEILING_M above it: a reach for
+                # one point over it held the stage below its threshold while the policy
+                # carried the bowl 5-7 cm over the plate and let it go there (LIBERO dev seed
+                # 1021); with no ceiling, it carried a bottle 29 cm over the cabinet and spent
+                # the episode's last 9 chunks coming down (goal dev seed 1021)
                 _Stage("carry", f"soft_and(over({held}, {target}, radius={OVER_M}, "
-                                f"height={HOVER_M}), above_plane({held}[:, 1:], {target}[2] + "
-                                f"{HOVER_M}), gripper_held_closed(grip))"),
+                                f"height={HOVER_M + up:.3f}, ceiling={CEILING_M + up:.3f}), "
+                                f"above_plane({held}[:, 1:], {target}[2] + "
+                                f"{HOVER_M + up:.3f}), gripper_held_closed(grip))"),
                 # down over it, and the gripper opens there and nowhere on the way (the stage
                 # ends with the release)
-                _Stage("place", f"soft_and(reach({held}, {target} + {_vec((0, 0, 0.03))}, "
+                _Stage("place", f"soft_and(reach({held}, {target} + {_vec((0, 0, 0.03 + up))}, "
                                 f"scale=0.03), gripper_opens_there({held}, grip, {release}, "
                                 f"radius={OVER_M}, height={RELEASE_M - 0.01:.2f}), "
                                 f"gripper_closed_until_near({held}, grip, {release}, "
@@ -356,7 +409,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
         # take hold of the object and bring it to the target, as pushing policies trained on
         # Meta-World's push expert do (a "get behind, then push" program pulled the hand away
         # from the policy's own grasp: 0 / 10 under `position`)
-        return [_grasp(kp.format(o.id)),
+        return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o)),
                 _Stage("push", f"soft_and(reach(traj, {kp.format(g.id)}, scale=0.04), "
                                "gripper_held_closed(grip))")]
 
@@ -390,7 +443,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
                  r"(?:\s+(?:off|from) the table)?$", t)
     if m:
         o = scene.resolve(m["obj"])
-        return [_grasp(kp.format(o.id)),
+        return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o)),
                 _Stage("lift", f"soft_and(reach(traj, {kp.format(o.id)} + {_vec((0, 0, 0.10))}), "
                                "gripper_held_closed(grip))")]
 

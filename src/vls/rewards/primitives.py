@@ -148,13 +148,16 @@ def rise_to(path: Tensor, z: float | Tensor, scale: float = 0.03) -> Tensor:
 
 
 def over(path: Tensor, p: Tensor, radius: float = 0.03, height: float = 0.05,
-         scale: float = 0.03) -> Tensor:
+         scale: float = 0.03, ceiling: float | None = None) -> Tensor:
     """End over p: within `radius` metres of it horizontally and at least `height` above it,
     at any height beyond (a carried object held over where it goes, however high the policy
-    carries it). exp(-d / scale), d the end point's distance outside that region."""
+    carries it), or up to `ceiling` metres above it when given. exp(-d / scale), d the end
+    point's distance outside that region."""
     off = path[:, -1] - p
     flat = torch.relu(torch.linalg.vector_norm(off[:, :2], dim=-1) - radius)
     low = torch.relu(height - off[:, 2])
+    if ceiling is not None:
+        low = low + torch.relu(off[:, 2] - ceiling)
     return closeness(torch.sqrt(flat ** 2 + low ** 2 + 1e-12), scale)
 
 

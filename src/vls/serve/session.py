@@ -99,8 +99,8 @@ class Session:
             raise ProtocolError("an episode's first observation needs 'prompt' (the instruction)")
         source: MessageKeypoints | ServerGrounding | None = None
         if steered and req.keypoint_xyz is None:  # RGB-D views: grounded here
-            kinds = ("centre",) if e.vlm is None else ("centre", "surface")
-            source = ServerGrounding(*grounding_field(req.raw), kinds=kinds,
+            # every grounded keypoint, for the compiler as for a model (episode._reasoning)
+            source = ServerGrounding(*grounding_field(req.raw), kinds=("centre", "surface"),
                                      check=e.check_keypoints)
         elif steered:  # everything is validated before the session changes
             labels, xyz = req.keypoint_labels, req.keypoint_xyz
