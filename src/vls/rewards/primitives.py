@@ -155,10 +155,10 @@ def over(path: Tensor, p: Tensor, radius: float = 0.03, height: float = 0.05,
     point's distance outside that region."""
     off = path[:, -1] - p
     flat = torch.relu(torch.linalg.vector_norm(off[:, :2], dim=-1) - radius)
-    low = torch.relu(height - off[:, 2])
+    level = torch.relu(height - off[:, 2])  # below the floor, or (with a ceiling) above it
     if ceiling is not None:
-        low = low + torch.relu(off[:, 2] - ceiling)
-    return closeness(torch.sqrt(flat ** 2 + low ** 2 + 1e-12), scale)
+        level = level + torch.relu(off[:, 2] - ceiling)
+    return closeness(torch.sqrt(flat ** 2 + level ** 2 + 1e-12), scale)
 
 
 def inside_box(path: Tensor, lo: Tensor, hi: Tensor, margin: float = 0.01) -> Tensor:
