@@ -49,6 +49,16 @@ class Suite:
     # the fingers' closing direction in the world's xy plane at the arm's start pose (the
     # robot's own kinematics; the compiler's rim grasps: compile_instruction(closing_axis=))
     closing_axis: tuple[float, float] | None = None
+    # the scene's frame for direction words (vls.rewards.compiler.directions): the xy direction
+    # its front faces, towards the main camera ("the front of the stove", "left", "right" as the
+    # views show them), and the robot's forward direction, away from its base ("forward",
+    # "toward"); None: Meta-World's (front -y, ahead +y)
+    front: tuple[float, float] | None = None
+    ahead: tuple[float, float] | None = None
+
+    def compiler_frame(self) -> dict[str, Any]:
+        """The suite's keyword arguments for `compile_instruction`: its robot and its frame."""
+        return {"closing_axis": self.closing_axis, "front": self.front, "ahead": self.ahead}
 
 
 def get_suite(name: str) -> Suite:
@@ -110,7 +120,10 @@ def get_suite(name: str) -> Suite:
                      step_m=0.05, eef_gain=0.22, finger_gap=(7, 8), grasp_distance=0.09,
                      drop_distance=0.14, hold_gap=0.0035, lambda_max=8.0, grad_norm="unit-dim",
                      reward_steps=8, closing_axis=(0.0, 1.0), base_floor=0.5,
-                     grip_gain=3.0, patience=3)
+                     grip_gain=3.0, patience=3,
+                     # the robot's base at x = -0.66 faces +x; the agentview camera stands
+                     # at x = +0.66 and looks back at it, so the views' front is +x too
+                     front=(1.0, 0.0), ahead=(1.0, 0.0))
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
 
 

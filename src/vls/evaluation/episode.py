@@ -124,7 +124,7 @@ def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, source: Any, table:
                   reward_synthesis_fallback=log.fallback)
     try:  # the offline program takes over if the model's raises at run time
         fallback = compile_instruction(instruction, table, horizon,
-                                       closing_axis=get_suite(spec.suite).closing_axis)
+                                       **get_suite(spec.suite).compiler_frame())
     except RewardProgramError:
         fallback = None
     manager = (VLMStageManager(backend, image=lambda: vlm_image(env, cams, camera, source))
@@ -213,7 +213,7 @@ def _reasoning(spec: EpisodeSpec, method: Any, env: Any, ckpt: Any, instruction:
         if spec.vlm == "offline":
             record["reward_synthesis_calls"] += 1
             out.program = compile_instruction(instruction, table, horizon,
-                                              closing_axis=get_suite(spec.suite).closing_axis)
+                                              **get_suite(spec.suite).compiler_frame())
         else:
             out.program, out.fallback, out.manager, vlm_cams = _vlm_reasoning(
                 spec, method, env, source, table, instruction, horizon, record)

@@ -6,8 +6,12 @@ colour, or a relation: "left of", "right of", "nearest to", "leftmost", ...), an
 stage as reward source in the program format, which then goes through the same validator as
 model-written code.
 
-World frame (Meta-World's): left = -x, right = +x, forward / away = +y, backward / towards the
-robot = -y, up = +z. Distances are metres. "flip" / "toggle" a switch or lever moves it up.
+Directions are read in the suite's frame (`compile_instruction(front=, ahead=)`, from
+`Suite.front` and `Suite.ahead`): "front", "in front of", "behind", "left" and "right" as the
+scene's viewer (its main camera) sees it, "forward", "away", "back", "toward", "nearest" and
+"farthest" from the robot's base. The default is Meta-World's, where the two agree: left = -x,
+right = +x, forward / away = +y, backward / towards the robot = -y, up = +z. Distances are
+metres. "flip" / "toggle" a switch or lever moves it up.
 """
 
 from __future__ import annotations
@@ -31,9 +35,9 @@ UNDERSTOOD = (
     "flip / toggle / turn on | off the switch | lever;  move the switch | lever up | down",
 )
 
-DIRECTIONS = {"left": (-1.0, 0.0, 0.0), "right": (1.0, 0.0, 0.0), "forward": (0.0, 1.0, 0.0),
-              "away": (0.0, 1.0, 0.0), "backward": (0.0, -1.0, 0.0), "back": (0.0, -1.0, 0.0),
-              "toward": (0.0, -1.0, 0.0), "up": (0.0, 0.0, 1.0), "down": (0.0, 0.0, -1.0)}
+# Meta-World's frame: the viewer's "front" side faces -y (the robot's side), the robot reaches
+# ahead along +y
+FRONT, AHEAD = (0.0, -1.0), (0.0, 1.0)
 COLOURS = ("red", "blue", "pink", "green", "yellow", "orange", "purple", "black", "white", "grey")
 SYNONYMS = {"block": "cube", "box": "cube", "brick": "cube", "puck": "puck", "light": "switch",
             "target": "goal",
@@ -81,6 +85,10 @@ SHUT_M = 0.02
 # ... and a tall one with its finger pads (about 2 cm long) TOP_M below its visible top: on the
 # object's upper part with a centimetre and a half to spare, the palm clear of the top
 TOP_M = 0.025
+# "the front of Y": o is set down GAP_M (metres) clear of Y's farthest surface point on that
+# side; a table without surface points (the oracle's) takes SIDE_M as an object's half size
+GAP_M, SIDE_M = 0.02, 0.05
+_KP = "kp[{}]"  # a keypoint in reward source
 DIAGONAL = 0.5 ** 0.5
 
 
@@ -122,9 +130,37 @@ def _vec(v: Sequence[float]) -> str:
     return "torch.tensor([" + ", ".join(f"{x:.3f}" for x in v) + "])"
 
 
+def _unit(v: Sequence[float], name: str) -> tuple[float, float]:
+    if len(v) != 2 or not all(isinstance(x, int | float) and abs(x) < float("inf") for x in v):
+        raise CompileError(f"{name} must be two finite numbers, not zero: {v!r}")
+    n = (float(v[0]) ** 2 + float(v[1]) ** 2) ** 0.5
+    if n < 1e-6:
+        raise CompileError(f"{name} must be two finite numbers, not zero: {v!r}")
+    return float(v[0]) / n, float(v[1]) / n
+
+
+def directions(front: Sequence[float] = FRONT, ahead: Sequence[float] = AHEAD
+               ) -> dict[str, tuple[float, float, float]]:
+    """The direction words as world unit vectors. `front`: the horizontal direction the
+    scene's front faces (towards its viewer); "right" is the viewer's, who looks along -front.
+    `ahead`: the robot's forward direction, away from its base."""
+    (fx, fy), (ax, ay) = _unit(front, "front"), _unit(ahead, "ahead")
+    right = (-fy, fx, 0.0)  # the viewer looks along (-fx, -fy): its right is that turned cw
+    return {"left": (-right[0], -right[1], 0.0), "right": right, "front": (fx, fy, 0.0),
+            "behind": (-fx, -fy, 0.0), "forward": (ax, ay, 0.0), "away": (ax, ay, 0.0),
+            "backward": (-ax, -ay, 0.0), "back": (-ax, -ay, 0.0), "toward": (-ax, -ay, 0.0),
+            "up": (0.0, 0.0, 1.0), "down": (0.0, 0.0, -1.0)}
+
+
+def _along(p: Sequence[float], d: Sequence[float]) -> float:
+    return p[0] * d[0] + p[1] * d[1]
+
+
 class _Scene:
-    def __init__(self, keypoints: Sequence[Keypoint]) -> None:
+    def __init__(self, keypoints: Sequence[Keypoint], front: Sequence[float] = FRONT,
+                 ahead: Sequence[float] = AHEAD) -> None:
         self.kps = list(keypoints)
+        self.dirs = directions(front, ahead)
 
     def labels(self) -> str:
         return ", ".join(repr(k.label) for k in self.kps)
@@ -157,7 +193,7 @@ class _Scene:
         phrase = phrase.strip().lower()
         m = re.match(r"(?:the\s+)?(middle|centre|center)\s+(.+)", phrase)
         if m:  # the one between the others, left to right
-            cands = sorted(self._need(m.group(2)), key=lambda k: k.xyz[0])
+            cands = sorted(self._need(m.group(2)), key=lambda k: _along(k.xyz, self.dirs["right"]))
             if len(cands) % 2 == 0:
                 raise CompileError(f"no single middle one among {len(cands)} "
                                    f"{m.group(2)!r}: keypoints: {self.labels()}")
@@ -166,9 +202,10 @@ class _Scene:
                      phrase)
         if m:
             cands = self._need(m.group(2))
-            axis, sign = {"leftmost": (0, -1), "rightmost": (0, 1), "frontmost": (1, -1),
-                          "farthest": (1, 1), "nearest": (1, -1), "closest": (1, -1)}[m.group(1)]
-            return max(cands, key=lambda k: sign * k.xyz[axis])
+            d = self.dirs[{"leftmost": "left", "rightmost": "right", "frontmost": "front",
+                           "farthest": "away", "nearest": "toward", "closest": "toward"}[
+                m.group(1)]]
+            return max(cands, key=lambda k: _along(k.xyz, d))
         m = re.match(r"(.+?)\s+(not between|between)\s+(.+?)\s+and\s+(.+)", phrase)
         if m:  # the one nearest (farthest from) the segment joining them, seen from above
             cands = self._need(m.group(1))
@@ -201,11 +238,11 @@ class _Scene:
             ref = self.resolve(m.group(3))
             cands = [k for k in cands if k.id != ref.id]
             rel = m.group(2)
-            keep = {"left of": lambda k: k.xyz[0] < ref.xyz[0],
-                    "right of": lambda k: k.xyz[0] > ref.xyz[0],
-                    "in front of": lambda k: k.xyz[1] < ref.xyz[1],
-                    "behind": lambda k: k.xyz[1] > ref.xyz[1]}.get(rel, lambda k: True)
-            cands = [k for k in cands if keep(k)]
+            side = {"left of": "left", "right of": "right", "in front of": "front",
+                    "behind": "behind"}.get(rel)
+            if side is not None:
+                d = self.dirs[side]
+                cands = [k for k in cands if _along(k.xyz, d) > _along(ref.xyz, d)]
             if not cands:
                 noun, ref_name = (re.sub(r"^(?:the|a|an)\s+", "", g) for g in m.group(1, 3))
                 raise CompileError(f"no {noun!r} is {rel} {ref_name!r}; "
@@ -232,6 +269,23 @@ class _Scene:
         surface points (the oracle's)."""
         parts = [k.xyz[2] for k in self.kps if k.label.startswith(f"{obj.label} point ")]
         return max(0.0, max(parts, default=obj.xyz[2]) - obj.xyz[2])
+
+    def parts(self, obj: Keypoint) -> list[Keypoint]:
+        """The object's grounded surface points ("<label> point N"); none in an oracle table."""
+        return [k for k in self.kps if k.label.startswith(f"{obj.label} point ")]
+
+    def reach_along(self, obj: Keypoint, d: Sequence[float]) -> float | None:
+        """How far (metres) the object's surface points reach from its keypoint along the
+        horizontal direction d; None without surface points."""
+        out = [_along([a - b for a, b in zip(k.xyz, obj.xyz, strict=True)], d)
+               for k in self.parts(obj)]
+        return max(out) if out else None
+
+    def half_width(self, obj: Keypoint) -> float:
+        """The object's horizontal radius (metres): its farthest surface point from its keypoint,
+        at least a wide object's (`WIDE`) radius; SIDE_M without surface points."""
+        out = [_flat(k.xyz, obj.xyz) for k in self.parts(obj)]
+        return max(max(out, default=SIDE_M), _grasp_radius(obj.label))
 
     def grasp_raise(self, obj: Keypoint) -> float:
         """How far over its keypoint (metres) a narrow object is grasped: TOP_M below its top,
@@ -296,6 +350,70 @@ def _grasp_radius(label: str) -> float:
     return max((r for noun, r in WIDE.items() if noun in _words(label)), default=0.0)
 
 
+def _place_target(scene: _Scene, o: Keypoint, phrase: str) -> str:
+    """Where `o`'s centre goes, as a point expression over kp: the keypoint the phrase names,
+    or, for "the front | back | left | right (side) of Y" ("in front of Y", "behind Y"), a
+    point on the table beside Y on that side (`directions`: the viewer's), with a gap of
+    GAP_M between Y's farthest surface point that way and o's edge, at o's own height now
+    (o is set down on the surface it stands on)."""
+    phrase = phrase.strip().lower()
+    m = (re.match(r"(?:the\s+)?(?P<side>front|back|left|right)(?:\s+side)?\s+of\s+(?P<ref>.+)",
+                  phrase)
+         or re.match(r"(?P<side>front of|behind)\s+(?P<ref>.+)", phrase))
+    if not m:
+        return _KP.format(scene.resolve(phrase).id)
+    side = {"front of": "front", "back": "behind"}.get(m["side"], m["side"])
+    ref = scene.resolve(m["ref"])
+    d = scene.dirs[side]
+    reach = scene.reach_along(ref, d)
+    off = (SIDE_M if reach is None else max(reach, 0.0)) + GAP_M + scene.half_width(o)
+    return (f"({_KP.format(ref.id)} + {_vec((d[0] * off, d[1] * off, o.xyz[2] - ref.xyz[2]))})")
+
+
+def _pick_place(scene: _Scene, o: Keypoint, target: str, axis: Sequence[float] | None
+                ) -> list[_Stage]:
+    """Grasp `o`, lift it, carry it over `target` (a point expression over kp: where its centre
+    goes, `_place_target`) and set it down there."""
+    obj = _KP.format(o.id)
+    # the held object's path: the hand's, shifted by where the object is now against the
+    # hand (its keypoint is tracked and moves with it). Carry and place steer the object's
+    # centre over the target's, not the hand: LIBERO's "on" wants the two within 3 cm,
+    # and a bowl held by its rim hangs 4-5 cm beside the hand (dev seed 1021: released over
+    # the plate by the hand, it came to rest 4 cm off its centre)
+    held = f"(traj + ({obj} - traj[:, :1]))"
+    # heights over the target are the centre's: a taller object than SET_M's is set down
+    # with its centre higher by the difference of half heights (a bottle's is 8 cm: its
+    # centre 4 cm over the target could never come, and the release never did: goal dev
+    # seeds 1020-1021)
+    up = max(0.0, scene.half_height(o) - SET_M)
+    release = f"{target} + {_vec((0, 0, RELEASE_M + up))}"
+    return [_grasp(obj, _grasp_radius(o.label), axis, scene.grasp_raise(o)),
+            # up first, clear of what stands between (the hand dragged the bowl along the
+            # table to the plate and lost it on the way: LIBERO dev seed 1021), and clear
+            # of where the object starts (its grounded height now, a literal: the tracked
+            # keypoint rises with it). Over the target alone, a bowl in a raised drawer
+            # counted as lifted where it lay and was dragged into the drawer's wall
+            # (LIBERO dev seed 1020)
+            _Stage("lift", f"soft_and(rise_to({held}, max({target}[2], {o.xyz[2]:.3f}) + "
+                           f"{LIFT_M + up:.3f}), gripper_held_closed(grip))"),
+            # over the target anywhere between HOVER_M and CEILING_M above it: a reach for
+            # one point over it held the stage below its threshold while the policy
+            # carried the bowl 5-7 cm over the plate and let it go there (LIBERO dev seed
+            # 1021); with no ceiling, it carried a bottle 29 cm over the cabinet and spent
+            # the episode's last 9 chunks coming down (goal dev seed 1021)
+            _Stage("carry", f"soft_and(over({held}, {target}, radius={OVER_M}, "
+                            f"height={HOVER_M + up:.3f}, ceiling={CEILING_M + up:.3f}), "
+                            f"above_plane({held}[:, 1:], {target}[2] + "
+                            f"{HOVER_M + up:.3f}), gripper_held_closed(grip))"),
+            # down over it, and the gripper opens there and nowhere on the way (the stage
+            # ends with the release)
+            _Stage("place", f"soft_and(reach({held}, {target} + {_vec((0, 0, 0.03 + up))}, "
+                            f"scale=0.03), gripper_opens_there({held}, grip, {release}, "
+                            f"radius={OVER_M}, height={RELEASE_M - 0.01:.2f}), "
+                            f"gripper_closed_until_near({held}, grip, {release}, "
+                            f"radius={RELEASE_M:.2f}))", "open")]
+
+
 def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list[_Stage]:
     t = " ".join(text.lower().replace(",", " ").split())
     # two tasks in one: "open the top drawer and put the bowl inside" (inside: the drawer just
@@ -315,7 +433,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
             t = f"close the {which}drawer"
         elif re.search(r"\b(?:open|out|pull)\b", t):
             t = f"open the {which}drawer"
-    kp = "kp[{}]"
+    kp = _KP
 
     m = re.match(r"(?:turn|switch)\s+(?P<on>on|off)\s+(?:the\s+)?(?:stove|burner|cooktop)$", t) \
         or re.match(r"(?:turn|switch)\s+(?:the\s+)?(?:stove|burner|cooktop)\s+(?P<on>on|off)$", t)
@@ -353,51 +471,14 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
          or re.match(r"(?:put|place|move|drop|set|stack)\s+(?P<obj>.+?)\s+(?:on top of|onto|on|"
                      r"into|inside|in|at|to)\s+(?P<tgt>(?!the (?:left|right)\b).+)", t))
     if m:
-        o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
-        obj, target = kp.format(o.id), kp.format(g.id)
-        # the held object's path: the hand's, shifted by where the object is now against the
-        # hand (its keypoint is tracked and moves with it). Carry and place steer the object's
-        # centre over the target's, not the hand: LIBERO's "on" wants the two within 3 cm,
-        # and a bowl held by its rim hangs 4-5 cm beside the hand (dev seed 1021: released over
-        # the plate by the hand, it came to rest 4 cm off its centre)
-        held = f"(traj + ({obj} - traj[:, :1]))"
-        # heights over the target are the centre's: a taller object than SET_M's is set down
-        # with its centre higher by the difference of half heights (a bottle's is 8 cm: its
-        # centre 4 cm over the target could never come, and the release never did: goal dev
-        # seeds 1020-1021)
-        up = max(0.0, scene.half_height(o) - SET_M)
-        release = f"{target} + {_vec((0, 0, RELEASE_M + up))}"
-        return [_grasp(obj, _grasp_radius(o.label), axis, scene.grasp_raise(o)),
-                # up first, clear of what stands between (the hand dragged the bowl along the
-                # table to the plate and lost it on the way: LIBERO dev seed 1021), and clear
-                # of where the object starts (its grounded height now, a literal: the tracked
-                # keypoint rises with it). Over the target alone, a bowl in a raised drawer
-                # counted as lifted where it lay and was dragged into the drawer's wall
-                # (LIBERO dev seed 1020)
-                _Stage("lift", f"soft_and(rise_to({held}, max({target}[2], {o.xyz[2]:.3f}) + "
-                               f"{LIFT_M + up:.3f}), gripper_held_closed(grip))"),
-                # over the target anywhere between HOVER_M and CEILING_M above it: a reach for
-                # one point over it held the stage below its threshold while the policy
-                # carried the bowl 5-7 cm over the plate and let it go there (LIBERO dev seed
-                # 1021); with no ceiling, it carried a bottle 29 cm over the cabinet and spent
-                # the episode's last 9 chunks coming down (goal dev seed 1021)
-                _Stage("carry", f"soft_and(over({held}, {target}, radius={OVER_M}, "
-                                f"height={HOVER_M + up:.3f}, ceiling={CEILING_M + up:.3f}), "
-                                f"above_plane({held}[:, 1:], {target}[2] + "
-                                f"{HOVER_M + up:.3f}), gripper_held_closed(grip))"),
-                # down over it, and the gripper opens there and nowhere on the way (the stage
-                # ends with the release)
-                _Stage("place", f"soft_and(reach({held}, {target} + {_vec((0, 0, 0.03 + up))}, "
-                                f"scale=0.03), gripper_opens_there({held}, grip, {release}, "
-                                f"radius={OVER_M}, height={RELEASE_M - 0.01:.2f}), "
-                                f"gripper_closed_until_near({held}, grip, {release}, "
-                                f"radius={RELEASE_M:.2f}))", "open")]
+        o = scene.resolve(m["obj"])
+        return _pick_place(scene, o, _place_target(scene, o, m["tgt"]), axis)
 
     m = re.match(r"(?:push|slide|shove|move)\s+(?P<obj>.+?)\s+(?:to the\s+|towards? the\s+)?"
                  r"(?P<dir>left|right|forward|backward|back|away|toward|towards)(?:\s.*)?$", t)
     if m and not re.search(r"\b(drawer|window|door|lever|switch)\b", m["obj"]):
         o = scene.resolve(m["obj"])
-        d = DIRECTIONS["toward" if m["dir"] == "towards" else m["dir"]]
+        d = scene.dirs["toward" if m["dir"] == "towards" else m["dir"]]
         behind = f"{kp.format(o.id)} - 0.06 * {_vec(d)}"
         return [_Stage("get behind", f"reach(traj, {behind}, scale=0.04)"),
                 _Stage("push", f"reach(traj, {kp.format(o.id)} + 0.10 * {_vec(d)}, scale=0.04)")]
@@ -405,12 +486,17 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
     m = re.match(r"(?:push|slide|shove)\s+(?P<obj>.+?)\s+(?:on)?to(?:wards?)?\s+"
                  r"(?P<tgt>.+)", t)
     if m and not re.search(r"\b(left|right|forward|backward|back|away)$", t):
-        o, g = scene.resolve(m["obj"]), scene.resolve(m["tgt"])
+        o = scene.resolve(m["obj"])
+        target = _place_target(scene, o, m["tgt"])
+        if _grasp_radius(o.label) > 0:  # a plate has nothing at its centre to take hold of,
+            # and the hand's push meets only its low rim: it is taken by the rim, carried
+            # there and set down (LIBERO goal, dev seed 1020: taken at its centre, 0 / 1)
+            return _pick_place(scene, o, target, axis)
         # take hold of the object and bring it to the target, as pushing policies trained on
         # Meta-World's push expert do (a "get behind, then push" program pulled the hand away
         # from the policy's own grasp: 0 / 10 under `position`)
         return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o)),
-                _Stage("push", f"soft_and(reach(traj, {kp.format(g.id)}, scale=0.04), "
+                _Stage("push", f"soft_and(reach(traj, {target}, scale=0.04), "
                                "gripper_held_closed(grip))")]
 
     # the whole sentence must parse: a direction word it does not know is refused, not read as
@@ -457,7 +543,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
             raise CompileError(f"which drawer? {', '.join(repr(k.label) for k in many)}" if len(
                 many) > 1 else f"no drawer in the scene; keypoints: {scene.labels()}")
         body = scene.find(f"{which}drawer body", f"{which}drawer")
-        pull = _direction_of(body, handle, DIRECTIONS["toward"])
+        pull = _direction_of(body, handle, scene.dirs["toward"])
         sign = 1.0 if m["verb"] in ("open", "pull out", "pull open") else -1.0
         return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),
                 _Stage("open" if sign > 0 else "close",
@@ -471,7 +557,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
         handle = scene.find(f"{part} handle", part)
         if handle is None:
             raise CompileError(f"no {part} in the scene; keypoints: {scene.labels()}")
-        d = DIRECTIONS["right" if part == "window" else "left"]
+        d = scene.dirs["right" if part == "window" else "left"]
         start = f"{kp.format(handle.id)} - 0.05 * {_vec(d)}"
         return [_Stage("reach handle", f"reach(traj, {start}, scale=0.04)"),
                 _Stage(f"open {part}", f"move_along(traj, {_vec(d)}, 0.10)")]
@@ -483,7 +569,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
         handle = scene.find(f"{part} handle", part, "window handle", "door handle")
         if handle is None:
             raise CompileError(f"no {part} in the scene; keypoints: {scene.labels()}")
-        d = DIRECTIONS[m["dir"]]  # the hand pushes from the handle's far side
+        d = scene.dirs[m["dir"]]  # the hand pushes from the handle's far side
         return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)} - 0.05 * {_vec(d)}, "
                                        "scale=0.04)"),
                 # the handle keypoint moves with the window: a target just beyond it, renewed
@@ -495,7 +581,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
         button = scene.find("button")
         if button is None:
             raise CompileError(f"no button in the scene; keypoints: {scene.labels()}")
-        d = DIRECTIONS["down"] if re.search(r"\b(down|from above|top)\b", t) else DIRECTIONS[
+        d = scene.dirs["down"] if re.search(r"\b(down|from above|top)\b", t) else scene.dirs[
             "forward"]
         front = f"{kp.format(button.id)} - 0.04 * {_vec(d)}"
         return [_Stage("reach button", f"reach(traj, {front}, scale=0.04)"),
@@ -513,10 +599,14 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
 
 def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon: int = 16,
                         advance: float = 0.8, reinforce: float = 0.6,
-                        closing_axis: Sequence[float] | None = None) -> RewardProgram:
+                        closing_axis: Sequence[float] | None = None,
+                        front: Sequence[float] | None = None,
+                        ahead: Sequence[float] | None = None) -> RewardProgram:
     """A validated RewardProgram for the instruction over these keypoints. `closing_axis`:
     the robot's fingers' closing direction in the world's xy plane (its own kinematics, as
-    `Suite.closing_axis` gives it), for grasps by a rim; None: a rim anywhere round."""
+    `Suite.closing_axis` gives it), for grasps by a rim; None: a rim anywhere round.
+    `front`, `ahead`: the scene's frame (`directions`; `Suite.front`, `Suite.ahead`), two
+    numbers each in the world's xy plane; None: Meta-World's."""
     if not isinstance(instruction, str) or not instruction.strip():
         raise CompileError("the instruction is empty")
     if not keypoints:
@@ -525,7 +615,9 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
             isinstance(v, int | float) and abs(v) < float("inf") for v in closing_axis)
             or sum(float(v) ** 2 for v in closing_axis) < 1e-12):
         raise CompileError(f"closing_axis must be two finite numbers, not zero: {closing_axis!r}")
-    stages = _plan(instruction, _Scene(keypoints), closing_axis)
+    scene = _Scene(keypoints, FRONT if front is None else front,
+                   AHEAD if ahead is None else ahead)
+    stages = _plan(instruction, scene, closing_axis)
     data = {"task": instruction.strip(),
             "keypoints": [{"id": k.id, "label": k.label, "xyz": list(k.xyz)} for k in keypoints],
             "stages": [{"name": s.name, "advance": advance, "reinforce": reinforce,

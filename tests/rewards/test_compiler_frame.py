@@ -1,0 +1,99 @@
+"""The compiler's direction words in a suite's frame, and places beside an object."""
+
+import pytest
+import torch
+
+from vls.envs.suites import get_suite
+from vls.rewards.compiler import GAP_M, CompileError, compile_instruction, directions
+from vls.rewards.program import Keypoint
+
+# LIBERO's frame: the robot's base at x = -0.66 faces +x, the agentview camera at x = +0.66
+# looks back at it (front +x, ahead +x)
+LIBERO = {"front": (1.0, 0.0), "ahead": (1.0, 0.0)}
+
+
+def test_the_default_frame_is_meta_world_s_and_libero_s_is_the_views():
+    mw = directions()
+    assert mw["left"] == (-1.0, 0.0, 0.0) and mw["right"] == (1.0, 0.0, 0.0)
+    assert mw["forward"] == (0.0, 1.0, 0.0) and mw["toward"] == (0.0, -1.0, 0.0)
+    assert mw["front"] == (0.0, -1.0, 0.0)
+    lib = directions(**LIBERO)
+    # the camera looks along -x: its right hand is +y; the robot reaches along +x
+    assert lib["right"] == pytest.approx((0.0, 1.0, 0.0))
+    assert lib["left"] == pytest.approx((0.0, -1.0, 0.0))
+    assert lib["front"] == pytest.approx((1.0, 0.0, 0.0))
+    assert lib["toward"] == pytest.approx((-1.0, 0.0, 0.0))
+    assert get_suite("libero-goal").compiler_frame() == {
+        "closing_axis": (0.0, 1.0), "front": (1.0, 0.0), "ahead": (1.0, 0.0)}
+    with pytest.raises(CompileError, match="front"):
+        compile_instruction("reach the cube", [Keypoint(0, "cube", (0, 0, 0))], front=(0, 0))
+
+
+def test_relations_and_pushes_read_the_suite_s_frame():
+    table = [Keypoint(0, "plate", (0.0, 0.0, 0.9)),
+             Keypoint(1, "bowl", (0.15, 0.0, 0.92)),   # the camera's side of the plate
+             Keypoint(2, "bowl", (0.0, -0.15, 0.92))]  # the robot's side in Meta-World's frame
+    ins = "pick up the bowl in front of the plate and put it on the plate"
+    for frame, meant in (({}, 2), (LIBERO, 1)):
+        program = compile_instruction(ins, table, **frame)
+        assert f"kp[{meant}]" in program.stages[0].source
+    cube = [Keypoint(0, "red cube", (0.0, 0.0, 0.9))]
+    for frame, end in (({}, (-0.1, 0.0)), (LIBERO, (0.0, -0.1))):
+        program = compile_instruction("push the red cube left", cube, **frame)
+        push = program.stage_function(1)
+        kp = program.keypoint_tensor()
+        w = torch.linspace(0, 1, 17)[:, None]
+        paths = [((1 - w) * kp[0] + w * (kp[0] + torch.tensor([*e, 0.0])))[None]
+                 for e in (end, (-end[0], -end[1]))]
+        good, bad = (float(push(p, kp)) for p in paths)
+        assert good > 0.5 > bad
+
+
+def stove_and_plate():
+    """The grounded table of libero-goal dev seed 1021, cut to the plate and the stove."""
+    return [Keypoint(0, "plate 1", (0.053, -0.020, 0.913)),
+            Keypoint(1, "plate 1 point 1", (0.002, -0.009, 0.910)),
+            Keypoint(2, "plate 1 point 2", (0.111, -0.036, 0.913)),
+            Keypoint(3, "flat stove 1", (-0.267, 0.211, 0.917)),
+            Keypoint(4, "flat stove 1 point 1", (-0.288, 0.149, 0.925)),
+            Keypoint(5, "flat stove 1 point 2", (-0.195, 0.196, 0.925))]
+
+
+def test_a_plate_pushed_to_the_front_of_the_stove_is_carried_there_by_its_rim():
+    """A plate is taken by its rim and set down on the table in front of the stove (the
+    camera's side, LIBERO's +x): its edge GAP_M clear of the stove's farthest surface point."""
+    program = compile_instruction("push the plate to the front of the stove", stove_and_plate(),
+                                  closing_axis=(0.0, 1.0), **LIBERO)
+    assert [s.name for s in program.stages] == ["grasp", "lift", "carry", "place"]
+    assert "radius=0.090" in program.stages[0].source  # the plate's rim
+    # 7.2 cm (the stove's reach towards the camera) + the gap + the plate's 9 cm radius
+    off = 0.072 + GAP_M + 0.09
+    spot = torch.tensor([-0.267 + off, 0.211, 0.913])
+    kp = program.keypoint_tensor()
+    place = program.stage_function(3)
+
+    def scored(end):
+        w = torch.linspace(0, 1, 9)[:, None]
+        hand = ((1 - w) * (end + torch.tensor([0, 0, 0.08])) + w * end)[None]
+        held = kp.clone()
+        held[0] = hand[0, 0]  # the tracked plate starts in the hand
+        grip = torch.cat([torch.ones(1, 5), -torch.ones(1, 3)], dim=1)  # let go at the end
+        return float(place(hand, held, grip))
+
+    there = scored(spot + torch.tensor([0, 0, 0.03]))
+    on_the_stove = scored(torch.tensor([-0.267, 0.211, 0.95]))
+    behind_it = scored(spot + torch.tensor([-2 * off, 0, 0.03]))
+    assert there > 0.6 > 4 * max(on_the_stove, behind_it)
+    # Meta-World's frame puts the front on the robot's side (-y) instead
+    mw = compile_instruction("push the plate to the front of the stove", stove_and_plate())
+    assert "torch.tensor([0.000, -0.1" in mw.stages[2].source
+
+
+def test_a_narrow_object_pushed_beside_a_target_is_brought_there():
+    table = [Keypoint(k.id - 3, k.label, k.xyz) for k in stove_and_plate()[3:]] + [
+        Keypoint(3, "cream cheese 1", (-0.05, 0.11, 0.91))]
+    program = compile_instruction("push the cream cheese to the front of the stove", table,
+                                  **LIBERO)
+    assert [s.name for s in program.stages] == ["grasp", "push"]
+    # the cheese's half size without surface points: 5 cm
+    assert "(kp[0] + torch.tensor([0.142, 0.000, -0.007]))" in program.stages[1].source
