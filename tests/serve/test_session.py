@@ -92,3 +92,30 @@ def test_an_instruction_that_does_not_compile_runs_unsteered_and_says_why(engine
                                        "keypoints": keypoint_field(source)}, 41))
     assert out["steering"]["steered"] is False and out["steering"]["program_error"]
     assert out["actions"].shape == (8, 4)
+
+
+def test_the_served_suite_s_frame_reaches_the_compiler(engine, episode, monkeypatch):
+    """A session compiles in its suite's frame (`Suite.compiler_frame`): the direction words of
+    a LIBERO robot's requests are LIBERO's, not Meta-World's."""
+    import vls.serve.session as session_module
+    from vls.envs.suites import get_suite
+    from vls.rewards.program import Keypoint
+    from vls.serve.synthesis import synthesize_program
+
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append(args[5] if len(args) > 5 else kwargs.get("frame"))
+        return synthesize_program(*args, **kwargs)
+
+    monkeypatch.setattr(session_module, "synthesize_program", spy)
+    _, obs, source, instruction = episode
+    Session(engine).infer(parse({"state": obs, "prompt": instruction,
+                                 "keypoints": keypoint_field(source)}, 41))
+    assert seen == [get_suite(engine.config.suite).compiler_frame()]
+    cube = [Keypoint(0, "red cube", (0.0, 0.0, 0.9))]
+    for suite, left in (("tabletop", "[-1.000, 0.000, 0.000]"),
+                        ("libero-goal", "[0.000, -1.000, 0.000]")):
+        program, _ = synthesize_program(None, "push the red cube left", cube, 16,
+                                        frame=get_suite(suite).compiler_frame())
+        assert f"kp[0] + 0.10 * torch.tensor({left})" in program.stages[1].source

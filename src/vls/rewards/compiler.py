@@ -146,10 +146,11 @@ def directions(front: Sequence[float] = FRONT, ahead: Sequence[float] = AHEAD
     `ahead`: the robot's forward direction, away from its base."""
     (fx, fy), (ax, ay) = _unit(front, "front"), _unit(ahead, "ahead")
     right = (-fy, fx, 0.0)  # the viewer looks along (-fx, -fy): its right is that turned cw
-    return {"left": (-right[0], -right[1], 0.0), "right": right, "front": (fx, fy, 0.0),
+    words = {"left": (-right[0], -right[1], 0.0), "right": right, "front": (fx, fy, 0.0),
             "behind": (-fx, -fy, 0.0), "forward": (ax, ay, 0.0), "away": (ax, ay, 0.0),
             "backward": (-ax, -ay, 0.0), "back": (-ax, -ay, 0.0), "toward": (-ax, -ay, 0.0),
             "up": (0.0, 0.0, 1.0), "down": (0.0, 0.0, -1.0)}
+    return {w: tuple(x + 0.0 for x in v) for w, v in words.items()}  # -0.0 -> 0.0
 
 
 def _along(p: Sequence[float], d: Sequence[float]) -> float:

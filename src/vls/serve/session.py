@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from vls.control import VLSController
+from vls.envs.suites import get_suite
 from vls.evaluation.episode import target_program
 from vls.evaluation.methods import unlearned_prior
 from vls.rewards.compiler import CompileError
@@ -113,8 +114,9 @@ class Session:
         self.checkpoint()
         if source is not None:
             try:
-                program, fallback = synthesize_program(e.vlm, req.prompt, source.table(),
-                                                       horizon, image)
+                program, fallback = synthesize_program(
+                    e.vlm, req.prompt, source.table(), horizon, image,
+                    get_suite(e.config.suite).compiler_frame())
                 if e.method.program == "target":
                     program = target_program(program, horizon)
             except (CompileError, RewardProgramError, VLMError) as err:

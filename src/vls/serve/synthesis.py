@@ -54,19 +54,22 @@ def image_png(image: Any) -> bytes | None:
 
 
 def synthesize_program(backend: Any, instruction: str, table: list[Keypoint], horizon: int,
-                       image: bytes | None = None) -> tuple[RewardProgram, RewardProgram | None]:
+                       image: bytes | None = None, frame: dict[str, Any] | None = None
+                       ) -> tuple[RewardProgram, RewardProgram | None]:
     """`(program, fallback)` for one episode: the model's program (after the sandbox, validator
     and repair rounds; the compiler's if those fail) and the compiler's program as the run-time
-    fallback; with no backend the compiler's program and None. Raises CompileError /
+    fallback; with no backend the compiler's program and None. `frame`: the compiler's robot
+    and direction frame (`Suite.compiler_frame()` of the served suite). Raises CompileError /
     RewardProgramError when no program results (the session then runs unsteered and says so)."""
+    frame = frame or {}
     if backend is None:
-        return compile_instruction(instruction, table, horizon), None
+        return compile_instruction(instruction, table, horizon, **frame), None
     from vls.rewards.sandbox import RewardProgramError
     from vls.vlm import synthesize_program as vlm_program
 
     program, _ = vlm_program(instruction, table, backend, image, horizon)
     try:
-        fallback = compile_instruction(instruction, table, horizon)
+        fallback = compile_instruction(instruction, table, horizon, **frame)
     except RewardProgramError:
         fallback = None
     return program, fallback
