@@ -4,7 +4,8 @@
 # suite's bundled policy (POLICY, default <suite>-diffusion).
 # base, no-prior and vls in passes of 2, 5, 10, 20 episodes per task; the baselines (itps,
 # dynaguide: BASELINES=) in passes up to 10, so a run stopped anywhere is balanced across tasks;
-# every pass resumes the folder (nothing done is repeated).
+# every pass resumes the folder (nothing done is repeated). PASSES= picks the passes (default
+# "2 5 10 20"; "2 5 10" stops at 10 per task, to balance two perturbations first).
 #   git worktree add ../bench-<commit> <commit>      # the code the table's records say
 #   CODE=../bench-<commit> OUT=runs/tables/libero-spatial-position bash benchmarks/run_libero_table.sh
 # To resume committed rows, copy their folder (benchmarks/results_libero/test-<commit>/...) to
@@ -20,7 +21,7 @@ METHODS=${METHODS:-base,no-prior,vls}
 BASELINES=${BASELINES:-itps,dynaguide}
 export OMP_NUM_THREADS=1 PYTHONPATH="$CODE/src"
 mkdir -p "$(dirname "$OUT")"
-for n in 2 5 10 20; do
+for n in ${PASSES:-2 5 10 20}; do
   methods=$METHODS
   if [ -n "$BASELINES" ] && [ "$n" -le 10 ]; then methods="$METHODS,$BASELINES"; fi
   .venv/bin/python -m vls.cli eval --suite "$SUITE" --tasks all --ood "$OOD" \
