@@ -144,3 +144,16 @@ def test_the_bundled_libero_model_and_its_check_on_a_language_conditioned_policy
                      samples=2)
     assert set(r["tasks"]) == {task} and all(np.isfinite(r[k]) for k in ("win", "margin",
                                                                          "cosine"))
+
+
+def test_the_bundled_goal_model_reads_the_goal_scene_s_objects_and_joints():
+    """libero-goal-dynamics: the goal suite's play demonstrations (every task; the stove's 29
+    are its fewest), goal embeddings for every task, and the embedding's state indices are the
+    goal scene's object positions and fixture joints (one scene for all ten tasks)."""
+    pytest.importorskip("libero")
+    dyn = load_dynamics("libero-goal-dynamics")
+    assert dyn.meta["suite"] == "libero-goal" and len(dyn.meta["play_demos"]) == 10
+    assert min(dyn.meta["play_demos"].values()) >= 29 and len(dyn.goals) == 10
+    assert dyn.meta["features"] == scene_feature_index("libero-goal")
+    g = next(iter(dyn.goals.values()))
+    assert g.shape[1] == dyn.meta["embed_dim"] == len(dyn.meta["features"])
