@@ -24,7 +24,9 @@ def test_the_default_frame_is_meta_world_s_and_libero_s_is_the_views():
     assert lib["front"] == pytest.approx((1.0, 0.0, 0.0))
     assert lib["toward"] == pytest.approx((-1.0, 0.0, 0.0))
     assert get_suite("libero-goal").compiler_frame() == {
-        "closing_axis": (0.0, 1.0), "front": (1.0, 0.0), "ahead": (1.0, 0.0)}
+        "closing_axis": (0.0, 1.0), "front": (1.0, 0.0), "ahead": (1.0, 0.0),
+        "grasp_handles": True}
+    assert get_suite("metaworld").compiler_frame()["grasp_handles"] is False
     with pytest.raises(CompileError, match="front"):
         compile_instruction("reach the cube", [Keypoint(0, "cube", (0, 0, 0))], front=(0, 0))
 
@@ -97,3 +99,42 @@ def test_a_narrow_object_pushed_beside_a_target_is_brought_there():
     assert [s.name for s in program.stages] == ["grasp", "push"]
     # the cheese's half size without surface points: 5 cm
     assert "(kp[0] + torch.tensor([0.142, 0.000, -0.007]))" in program.stages[1].source
+
+
+CABINET = [Keypoint(0, "akita black bowl 1", (-0.10, 0.05, 0.93)),
+           Keypoint(1, "wooden cabinet 1 top drawer", (-0.27, -0.27, 1.09)),
+           Keypoint(2, "wooden cabinet 1 top drawer handle", (-0.17, -0.27, 1.09))]
+
+
+def test_a_robot_that_grasps_handles_closes_on_the_drawer_s_and_pulls_it_out():
+    """With `grasp_handles` the drawer opens by a close at its handle (a gripper event, not
+    the planned chunk's reward, ends the stage) and a pull, fingers shut, to OPEN_M out along
+    body -> handle; the hand that let go of the handle, or stopped short, scores low."""
+    from vls.rewards.compiler import OPEN_M
+
+    program = compile_instruction("open the top drawer", CABINET, grasp_handles=True)
+    assert [s.name for s in program.stages] == ["grasp", "open"]
+    assert [s.gripper for s in program.stages] == ["close", None]
+    from vls.rewards.compiler import HANDLE_M
+
+    # from the handle's front, the way it pulls out, round the bar's middle behind its face
+    assert (f"approach_along(traj, (kp[2] - torch.tensor([{HANDLE_M:.3f}, 0.000, 0.000])), "
+            "torch.tensor([1.000, 0.000, 0.000])") in program.stages[0].source
+    kp = program.keypoint_tensor()
+    pull = program.stage_function(1)
+    handle = kp[2] - torch.tensor([HANDLE_M, 0.0, 0.0])  # the bar's middle, where it is held
+    out = handle + torch.tensor([OPEN_M, 0.0, 0.0])
+    w = torch.linspace(0, 1, 9)[:, None]
+
+    def scored(end, grip):
+        return float(pull(((1 - w) * handle + w * end)[None], kp, torch.full((1, 8), grip)))
+
+    assert scored(out, 1.0) > 0.8
+    assert scored(out, -1.0) < 0.3  # let go
+    assert scored(handle + torch.tensor([OPEN_M / 3, 0.0, 0.0]), 1.0) < 0.5  # short of out
+    both = compile_instruction("open the top drawer and put the bowl inside", CABINET,
+                               grasp_handles=True)
+    assert [s.name for s in both.stages] == ["grasp", "open", "grasp", "lift", "carry", "place"]
+    # without it (Meta-World's arm hooks its handle) the program is as before
+    hooked = compile_instruction("open the top drawer", CABINET)
+    assert [s.name for s in hooked.stages] == ["reach handle", "open"]

@@ -303,3 +303,25 @@ def test_sweep_about_pays_for_the_turn_in_its_direction_on_its_circle():
     assert g[0, -1, 1] > 0 and torch.isfinite(g).all()  # the end, at angle 0, is pushed to +y
     with pytest.raises(ValueError, match="non-zero angle"):
         P.sweep_about(still, p, 0.03, 0.0)
+
+
+def test_approach_along_takes_a_handle_from_its_front():
+    """A handle under a ledge is reached along its drawer's outward direction: straight in
+    from the front scores 1, down from above (through the ledge) and in from behind the handle
+    score less; with direction up it agrees with approach_from_above for a narrow object."""
+    handle = torch.tensor([0.0, 0.0, 1.0])
+    out = torch.tensor([1.0, 0.0, 0.0])
+    front = line([0.15, 0.0, 1.0], [0.0, 0.0, 1.0])
+    above = line([0.0, 0.0, 1.15], [0.0, 0.0, 1.0])
+    behind = line([-0.15, 0.0, 1.0], [0.0, 0.0, 1.0])
+    r_front, r_above, r_behind = (P.approach_along(x, handle, out, scale=0.02).item()
+                                  for x in (front, above, behind))
+    assert r_front > 0.95
+    assert r_front > r_above + 0.2 and r_front > r_behind + 0.2
+    up = torch.tensor([0.0, 0.0, 1.0])
+    for x in (front, above):
+        assert P.approach_along(x, handle, up, scale=0.02).item() == pytest.approx(
+            P.approach_from_above(x, handle, scale=0.02).item(), rel=0.35)
+    x = front.clone().requires_grad_(True)
+    P.approach_along(x, handle, out).sum().backward()
+    assert torch.isfinite(x.grad).all()

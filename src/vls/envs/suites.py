@@ -55,10 +55,14 @@ class Suite:
     # "toward"); None: Meta-World's (front -y, ahead +y)
     front: tuple[float, float] | None = None
     ahead: tuple[float, float] | None = None
+    # the robot opens a drawer by closing its fingers round the handle (the compiler's
+    # grasp_handles); False: by hooking it with the fingers open
+    grasp_handles: bool = False
 
     def compiler_frame(self) -> dict[str, Any]:
         """The suite's keyword arguments for `compile_instruction`: its robot and its frame."""
-        return {"closing_axis": self.closing_axis, "front": self.front, "ahead": self.ahead}
+        return {"closing_axis": self.closing_axis, "front": self.front, "ahead": self.ahead,
+                "grasp_handles": self.grasp_handles}
 
 
 def get_suite(name: str) -> Suite:
@@ -123,7 +127,9 @@ def get_suite(name: str) -> Suite:
                      grip_gain=3.0, patience=3,
                      # the robot's base at x = -0.66 faces +x; the agentview camera stands
                      # at x = +0.66 and looks back at it, so the views' front is +x too
-                     front=(1.0, 0.0), ahead=(1.0, 0.0))
+                     front=(1.0, 0.0), ahead=(1.0, 0.0),
+                     # a cabinet drawer's handle is a bar the Panda's fingers close round
+                     grasp_handles=True)
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
 
 

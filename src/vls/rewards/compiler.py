@@ -85,6 +85,12 @@ SHUT_M = 0.02
 # ... and a tall one with its finger pads (about 2 cm long) TOP_M below its visible top: on the
 # object's upper part with a centimetre and a half to spare, the palm clear of the top
 TOP_M = 0.025
+# A drawer opened by its handle is pulled OPEN_M (metres) out: about a bowl's width (12-15 cm
+# across in the views), so that one fits in
+OPEN_M = 0.12
+# ... by the middle of its bar, HANDLE_M (metres) behind the face the camera sees: half a bar's
+# depth (1-2 cm in the views)
+HANDLE_M = 0.01
 # "the front of Y": o is set down GAP_M (metres) clear of Y's farthest surface point on that
 # side; a table without surface points (the oracle's) takes SIDE_M as an object's half size
 GAP_M, SIDE_M = 0.02, 0.05
@@ -415,7 +421,8 @@ def _pick_place(scene: _Scene, o: Keypoint, target: str, axis: Sequence[float] |
                             f"radius={RELEASE_M:.2f}))", "open")]
 
 
-def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list[_Stage]:
+def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None,
+          grasp_handles: bool = False) -> list[_Stage]:
     t = " ".join(text.lower().replace(",", " ").split())
     # two tasks in one: "open the top drawer and put the bowl inside" (inside: the drawer just
     # opened); each half is planned on its own and the stages run in order
@@ -426,7 +433,8 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
         level = re.search(r"\b(top|middle|bottom)\b", m["first"])
         drawer = f"the {level.group(1)} drawer" if level else "the drawer"
         second = re.sub(r"\s+(?:inside|in it|into it)$", f" in {drawer}", second)
-        return _plan(m["first"], scene, axis) + _plan(second, scene, axis)
+        return (_plan(m["first"], scene, axis, grasp_handles)
+                + _plan(second, scene, axis, grasp_handles))
     level = re.search(r"\b(top|middle|bottom)\b", t)
     if re.search(r"\bdrawer\b", t) and not re.search(r"\b(?:put|place|drop|stack)\b", t):
         which = f"{level.group(1)} " if level else ""  # a cabinet's level: "the top layer"
@@ -546,6 +554,25 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None) -> list
         body = scene.find(f"{which}drawer body", f"{which}drawer")
         pull = _direction_of(body, handle, scene.dirs["toward"])
         sign = 1.0 if m["verb"] in ("open", "pull out", "pull open") else -1.0
+        if sign > 0 and grasp_handles:  # the fingers close round the handle's bar and the
+            # hand pulls it to where the open drawer's handle will be (a literal: the tracked
+            # handle moves with the drawer). Reached by the planned chunk alone, a "reach
+            # handle" stage advanced with the hand 10 cm off and the pull never took the handle
+            # (LIBERO goal, dev seed 1020); a close at the handle is something that happened
+            # It is taken from its front, along the pull: from above, the hand met the ledge
+            # of the drawer over it and stood 9-15 cm out for 14 chunks (dev seed 1020)
+            # The keypoint lies on the bar's face the camera sees; the fingers close round its
+            # middle, HANDLE_M behind it: closed at the keypoint, the pads caught the bar's
+            # front edge and slid off it as the hand pulled (dev seed 1020, three times)
+            end = [h + (OPEN_M - HANDLE_M) * v for h, v in zip(handle.xyz, pull, strict=True)]
+            at = f"({kp.format(handle.id)} - {_vec([HANDLE_M * v for v in pull])})"
+            grasp = _Stage("grasp", f"soft_and(approach_along(traj, {at}, {_vec(pull)}, "
+                                    f"scale=0.02), gripper_open_until_near(traj, grip, {at}, "
+                                    f"radius={SHUT_M}) * gripper_shuts_there(traj, grip, {at}, "
+                                    f"radius={SHUT_M}, height={SHUT_M}))", "close")
+            return [grasp,
+                    _Stage("open", f"soft_and(reach(traj, {_vec(end)}, scale=0.04), "
+                                   "gripper_held_closed(grip))")]
         return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),
                 _Stage("open" if sign > 0 else "close",
                        f"move_along(traj, {_vec(tuple(sign * v for v in pull))}, 0.15)")]
@@ -602,12 +629,15 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
                         advance: float = 0.8, reinforce: float = 0.6,
                         closing_axis: Sequence[float] | None = None,
                         front: Sequence[float] | None = None,
-                        ahead: Sequence[float] | None = None) -> RewardProgram:
+                        ahead: Sequence[float] | None = None,
+                        grasp_handles: bool = False) -> RewardProgram:
     """A validated RewardProgram for the instruction over these keypoints. `closing_axis`:
     the robot's fingers' closing direction in the world's xy plane (its own kinematics, as
     `Suite.closing_axis` gives it), for grasps by a rim; None: a rim anywhere round.
     `front`, `ahead`: the scene's frame (`directions`; `Suite.front`, `Suite.ahead`), two
-    numbers each in the world's xy plane; None: Meta-World's."""
+    numbers each in the world's xy plane; None: Meta-World's. `grasp_handles`: the robot
+    opens a drawer by closing its fingers round the handle and pulling (`Suite.grasp_handles`);
+    False: it hooks the handle with the fingers open, as Meta-World's arm does."""
     if not isinstance(instruction, str) or not instruction.strip():
         raise CompileError("the instruction is empty")
     if not keypoints:
@@ -618,7 +648,7 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
         raise CompileError(f"closing_axis must be two finite numbers, not zero: {closing_axis!r}")
     scene = _Scene(keypoints, FRONT if front is None else front,
                    AHEAD if ahead is None else ahead)
-    stages = _plan(instruction, scene, closing_axis)
+    stages = _plan(instruction, scene, closing_axis, grasp_handles)
     data = {"task": instruction.strip(),
             "keypoints": [{"id": k.id, "label": k.label, "xyz": list(k.xyz)} for k in keypoints],
             "stages": [{"name": s.name, "advance": advance, "reinforce": reinforce,

@@ -141,6 +141,22 @@ def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
     return soft_and(end, closeness(lateral, scale + height), over)
 
 
+def approach_along(path: Tensor, p: Tensor, direction: Tensor, scale: float = 0.05,
+                   lane: float = 0.05) -> Tensor:
+    """End at p, arriving along `direction` (a unit vector, pointing from p to where the hand
+    comes from: out of a drawer's face, towards its handle's front): the path's last half keeps
+    near the ray p + s * direction, s >= 0 (mean distance from it, exp(-d / (scale + lane))),
+    and does not pass p's side beyond it by more than a centimetre. `approach_from_above` for a
+    narrow object is this with direction up; a handle under a ledge is taken from its front."""
+    u = direction / torch.linalg.vector_norm(direction).clamp_min(1e-9)
+    tail = path[:, path.shape[1] // 2:] - p  # [B, T', 3] offsets from p
+    s = (tail * u).sum(dim=-1)  # along the ray, metres
+    perp = torch.linalg.vector_norm(tail - torch.relu(s)[..., None] * u, dim=-1).mean(dim=1)
+    ahead = torch.sigmoid((s[:, :-1] + 0.01) / 0.01).amin(dim=1) if tail.shape[1] > 1 \
+        else torch.ones_like(perp)
+    return soft_and(reach(path, p, scale), closeness(perp, scale + lane), ahead)
+
+
 def rise_to(path: Tensor, z: float | Tensor, scale: float = 0.03) -> Tensor:
     """The path ends at or above height z: exp(-(z - end height) / scale) below it, 1 above
     (unlike `above_plane`'s sigmoid, it still pulls up from far below)."""
@@ -344,7 +360,8 @@ def soft_or(*rewards: Tensor) -> Tensor:
 
 PRIMITIVES = {f.__name__: f for f in (
     dist_end, dist_min, dist_mean, closeness, squash, reach, touch, reach_then_hold, above_plane,
-    approach_from_above, rise_to, over, inside_box, away_from, move_along, sweep_about,
+    approach_from_above, approach_along, rise_to, over, inside_box, away_from, move_along,
+    sweep_about,
     gripper_closed_at_end, gripper_open_at_end, gripper_held_closed, gripper_open_until_near,
     gripper_closes_at, gripper_shuts_there, gripper_opens_there, gripper_open_elsewhere,
     gripper_closed_until_near, smoothness, soft_and, soft_or)}
