@@ -1,6 +1,8 @@
 """The offline compiler over many phrasings: the right stages, the right objects, and on hand-made
 trajectories the right behaviour scoring higher than wrong ones."""
 
+import re
+
 import pytest
 import torch
 
@@ -451,6 +453,13 @@ def test_a_bowl_is_grasped_anywhere_on_its_rim_a_cube_at_its_centre():
     hand = (0.0, 0.0, 1.15)  # where LIBERO's hand starts, above the table (z = 0.9)
     on_rim, off = (score(program, 0, down_to(p, start=hand)) for p in (rim, far))
     assert on_rim > 0.75 and on_rim - off > 0.25
+    # the fingers are held open until the hand is down at the rim: a hand 3 cm over the rim's
+    # outer edge is still asked to be open (free to close there, the goal policy pinched the
+    # rim's lip 4 cm over the bowl's centre and the bowl slipped out in the lift, goal dev seed
+    # 1020; held open, it closed 0.5 cm over the centre and held)
+    free = float(re.search(r"gripper_open_until_near\(traj, grip, kp\[1\], radius=([0-9.]+)\)",
+                           program.stages[0].source).group(1))
+    assert free < (0.06 ** 2 + 0.03 ** 2) ** 0.5
     cube = compile_instruction("pick up the red cube and put it on the plate", SCENE)
     red = SCENE[0].xyz
     beside = score(cube, 0, down_to((red[0] + 0.045, red[1], red[2])))

@@ -49,6 +49,12 @@ STOP = {"the", "a", "an", "it", "that", "this", "of", "to", "please", "object"}
 # object's own: a kitchen bowl is 12-15 cm across, a plate 20) of the object's centre keypoint
 WIDE = {"bowl": 0.06, "plate": 0.09}
 RIM_INNER = 0.6  # a wide object's rim: from 0.6 of its radius out
+# ... and the fingers are free to close within RIM_OPEN_M (metres) beyond its radius, 3-D, of
+# its centre keypoint (held open farther off): down at the rim. With 2 cm, a close 4 cm over
+# the bowl's centre was free; the goal policy pinched the rim's lip there and the bowl slipped
+# out in the lift, again and again (goal dev seed 1020). With 0.5 cm it closed 0.5 cm over the
+# centre and held; on spatial dev seed 1020 (two tasks) the grasps held as well
+RIM_OPEN_M = 0.005
 # The offsets of the part programs, shared by every part and set from the hand's and the parts'
 # sizes as the views show them, not from any task's scripted expert (the protocol): the hand
 # hovers HOVER_M above what it goes for (the grasps' height), works a part from BEHIND_M beyond
@@ -336,7 +342,7 @@ def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
             ring += f", axis=torch.tensor([{float(axis[0]):.3f}, {float(axis[1]):.3f}])"
         # open until near; `gripper_open_elsewhere` (open anywhere off the rim spots) was tried
         # and grasped less often: 0 of 5 dev episodes against 4 of 10 (seeds 1020-21, 2026-12-16)
-        opened = f"gripper_open_until_near(traj, grip, {obj}, radius={radius + 0.02:.3f})"
+        opened = f"gripper_open_until_near(traj, grip, {obj}, radius={radius + RIM_OPEN_M:.3f})"
         return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
                                f"scale=0.02, {ring}), {opened}, "
                                f"gripper_shuts_there(traj, grip, {obj}, {ring}))", "close")
