@@ -27,8 +27,9 @@ def test_the_default_frame_is_meta_world_s_and_libero_s_is_the_views():
         "closing_axis": (0.0, 1.0), "front": (1.0, 0.0), "ahead": (1.0, 0.0),
         "grasp_handles": True}
     assert get_suite("metaworld").compiler_frame()["grasp_handles"] is False
-    with pytest.raises(CompileError, match="front"):
-        compile_instruction("reach the cube", [Keypoint(0, "cube", (0, 0, 0))], front=(0, 0))
+    for bad in ({"front": (0, 0)}, {"ahead": (1.0, float("nan"))}, {"closing_axis": (0, 0, 1)}):
+        with pytest.raises(CompileError, match=next(iter(bad))):
+            compile_instruction("reach the cube", [Keypoint(0, "cube", (0, 0, 0))], **bad)
 
 
 def test_relations_and_pushes_read_the_suite_s_frame():

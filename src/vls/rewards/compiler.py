@@ -648,10 +648,8 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
         raise CompileError("the instruction is empty")
     if not keypoints:
         raise CompileError("the keypoint table is empty")
-    if closing_axis is not None and (len(closing_axis) != 2 or not all(
-            isinstance(v, int | float) and abs(v) < float("inf") for v in closing_axis)
-            or sum(float(v) ** 2 for v in closing_axis) < 1e-12):
-        raise CompileError(f"closing_axis must be two finite numbers, not zero: {closing_axis!r}")
+    if closing_axis is not None:
+        _unit(closing_axis, "closing_axis")  # raises a CompileError that names it
     scene = _Scene(keypoints, FRONT if front is None else front,
                    AHEAD if ahead is None else ahead)
     stages = _plan(instruction, scene, closing_axis, grasp_handles)
