@@ -280,8 +280,8 @@ class _Scene:
         """How far (metres) the highest of the object's grounded surface points lies over its
         keypoint, the centre of its visible box: half its height. 0 for a table without
         surface points (the oracle's)."""
-        parts = [k.xyz[2] for k in self.kps if k.label.startswith(f"{obj.label} point ")]
-        return max(0.0, max(parts, default=obj.xyz[2]) - obj.xyz[2])
+        return max(0.0, max((k.xyz[2] for k in self.parts(obj)), default=obj.xyz[2])
+                   - obj.xyz[2])
 
     def parts(self, obj: Keypoint) -> list[Keypoint]:
         """The object's grounded surface points ("<label> point N"); none in an oracle table."""
@@ -327,14 +327,15 @@ def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[flo
 
 
 def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
-           raise_by: float = 0.0) -> _Stage:
+           raise_by: float = 0.0, along: Sequence[float] | None = None) -> _Stage:
     """Down onto `obj` from above with the fingers open until they are around it, and shut
     there (the stage ends with the close). A narrow object is taken `raise_by` metres over
     its keypoint (`_Scene.grasp_raise`: a tall one near its top). `radius`: a wide object's
     (`WIDE`) hand may end anywhere on its rim: horizontally between RIM_INNER * radius and
     radius from its centre (its middle holds nothing between the fingers); with the robot's
     closing `axis` (xy), only on the rim's two sides along it, where the fingers close across
-    the wall."""
+    the wall. `along`: a narrow part (a drawer's handle) is come to along this direction
+    (`approach_along`), not from above."""
     if radius > 0:  # ... and shuts there: at a rim the policy's own close may not come
         inner = RIM_INNER * radius
         ring = f"radius={radius:.3f}, inner={inner:.3f}"
@@ -353,8 +354,9 @@ def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
     # scores as before (a third factor of 1 would dilute the approach's and advance the stage
     # from farther off)
     at = f"({obj} + {_vec((0, 0, raise_by))})" if raise_by > 0 else obj
-    return _Stage("grasp", f"soft_and(approach_from_above(traj, {at}, height=0.05, "
-                           f"scale=0.02), gripper_open_until_near(traj, grip, {at}, "
+    come = (f"approach_from_above(traj, {at}, height=0.05, scale=0.02)" if along is None
+            else f"approach_along(traj, {at}, {_vec(along)}, scale=0.02)")
+    return _Stage("grasp", f"soft_and({come}, gripper_open_until_near(traj, grip, {at}, "
                            f"radius={SHUT_M}) * gripper_shuts_there(traj, grip, {at}, "
                            f"radius={SHUT_M}, height={SHUT_M}))", "close")
 
@@ -560,23 +562,18 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None,
         body = scene.find(f"{which}drawer body", f"{which}drawer")
         pull = _direction_of(body, handle, scene.dirs["toward"])
         sign = 1.0 if m["verb"] in ("open", "pull out", "pull open") else -1.0
-        if sign > 0 and grasp_handles:  # the fingers close round the handle's bar and the
-            # hand pulls it to where the open drawer's handle will be (a literal: the tracked
-            # handle moves with the drawer). Reached by the planned chunk alone, a "reach
-            # handle" stage advanced with the hand 10 cm off and the pull never took the handle
-            # (LIBERO goal, dev seed 1020); a close at the handle is something that happened
-            # It is taken from its front, along the pull: from above, the hand met the ledge
-            # of the drawer over it and stood 9-15 cm out for 14 chunks (dev seed 1020)
-            # The keypoint lies on the bar's face the camera sees; the fingers close round its
-            # middle, HANDLE_M behind it: closed at the keypoint, the pads caught the bar's
-            # front edge and slid off it as the hand pulled (dev seed 1020, three times)
-            end = [h + (OPEN_M - HANDLE_M) * v for h, v in zip(handle.xyz, pull, strict=True)]
+        if sign > 0 and grasp_handles:
+            # The fingers close round the handle's bar and pull it to where the open drawer's
+            # handle will be (a literal: the tracked handle moves with the drawer); the close
+            # is something that happened, where a "reach handle" stage advanced on its planned
+            # chunk with the hand 10 cm off (LIBERO goal, dev seed 1020). The bar is taken from
+            # its front, along the pull (from above, the hand met the ledge of the drawer over
+            # it and stood 9-15 cm out for 14 chunks), round its middle HANDLE_M behind the
+            # face the camera sees (closed at the keypoint, the pads caught the bar's front
+            # edge and slid off it as the hand pulled, three times; dev seed 1020)
             at = f"({kp.format(handle.id)} - {_vec([HANDLE_M * v for v in pull])})"
-            grasp = _Stage("grasp", f"soft_and(approach_along(traj, {at}, {_vec(pull)}, "
-                                    f"scale=0.02), gripper_open_until_near(traj, grip, {at}, "
-                                    f"radius={SHUT_M}) * gripper_shuts_there(traj, grip, {at}, "
-                                    f"radius={SHUT_M}, height={SHUT_M}))", "close")
-            return [grasp,
+            end = [h + (OPEN_M - HANDLE_M) * v for h, v in zip(handle.xyz, pull, strict=True)]
+            return [_grasp(at, along=pull),
                     _Stage("open", f"soft_and(reach(traj, {_vec(end)}, scale=0.04), "
                                    "gripper_held_closed(grip))")]
         return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),
