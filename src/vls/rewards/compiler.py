@@ -100,6 +100,10 @@ HANDLE_M = 0.01
 # "the front of Y": o is set down GAP_M (metres) clear of Y's farthest surface point on that
 # side; a table without surface points (the oracle's) takes SIDE_M as an object's half size
 GAP_M, SIDE_M = 0.02, 0.05
+# A carried object's bottom passes CLEAR_M (metres) over the top of whatever stands in its way
+# to the target (`_Scene.clearance`): carried at the lift's 4 cm, a bowl going to the stove
+# met the wine rack's panel and was held against it for 22 chunks (goal dev seed 1020)
+CLEAR_M = 0.02
 _KP = "kp[{}]"  # a keypoint in reward source
 DIAGONAL = 0.5 ** 0.5
 
@@ -113,6 +117,13 @@ class _Stage:
     name: str
     body: str  # the `return ...` expression
     gripper: str | None = None
+
+
+@dataclass(frozen=True)
+class _Target:
+    expr: str  # where the carried object's centre goes, a point expression over kp
+    ref: Keypoint  # the keypoint it is placed on or beside
+    xyz: tuple[float, float, float]  # that point now, world metres
 
 
 def _singular(w: str) -> str:
@@ -136,6 +147,15 @@ def _off_segment(p: Sequence[float], a: Sequence[float], b: Sequence[float]) -> 
     n2 = ux * ux + uy * uy
     t = 0.0 if n2 < 1e-12 else min(1.0, max(0.0, ((p[0] - a[0]) * ux + (p[1] - a[1]) * uy) / n2))
     return _flat(p, (a[0] + t * ux, a[1] + t * uy))
+
+
+def _beside(p: Sequence[float], a: Sequence[float], b: Sequence[float]) -> float:
+    """Horizontal distance from p to the line a-b where p lies beside the segment (its foot
+    strictly between a and b), metres; infinite where it lies behind a or beyond b."""
+    ux, uy = b[0] - a[0], b[1] - a[1]
+    n2 = ux * ux + uy * uy
+    t = -1.0 if n2 < 1e-12 else ((p[0] - a[0]) * ux + (p[1] - a[1]) * uy) / n2
+    return _off_segment(p, a, b) if 0.0 < t < 1.0 else float("inf")
 
 
 def _vec(v: Sequence[float]) -> str:
@@ -300,6 +320,54 @@ class _Scene:
         out = [_flat(k.xyz, obj.xyz) for k in self.parts(obj)]
         return max(max(out, default=SIDE_M), _grasp_radius(obj.label))
 
+    def kin(self, obj: Keypoint) -> list[Keypoint]:
+        """The object with its parts and their points: every keypoint whose label is its label
+        or begins with it ("wooden cabinet 1 top drawer handle" is the cabinet's)."""
+        return [k for k in self.kps if k.label == obj.label
+                or k.label.startswith(f"{obj.label} ")]
+
+    def top(self, obj: Keypoint) -> float:
+        """How high (world z, metres) the object reaches: its highest grounded point, or, for a
+        whole object (not a part), the top of its visible box, as far above its keypoint (the
+        box's centre) as its bottom lies below. The surface points are clusters' members, not
+        its extremes (a wine rack's highest lay 14 cm under where a carried bowl met it). Its
+        bottom: the highest point of a lower object under it (one with a point within its
+        half width: a bowl on a cabinet), else the scene's lowest point (the table)."""
+        high = max(k.xyz[2] for k in self.kin(obj))
+        if any(obj.label.startswith(f"{k.label} ") for k in self.kps):
+            return high
+        half = self.half_width(obj)
+        under = [max(p.xyz[2] for p in self.kin(k)) for k in self._whole()
+                 if k.label != obj.label and k.xyz[2] < obj.xyz[2]
+                 and any(_flat(p.xyz, obj.xyz) < half for p in self.kin(k))]
+        bottom = max([min(k.xyz[2] for k in self.kps), *under])
+        return max(high, 2 * obj.xyz[2] - bottom)
+
+    def _whole(self) -> list[Keypoint]:
+        """The whole objects' keypoints: not a surface point, not a part of another object."""
+        return [k for k in self.kps if " point " not in f"{k.label} "
+                and not any(k.label.startswith(f"{w.label} ") for w in self.kps)]
+
+    def clearance(self, obj: Keypoint, goal: _Target) -> float | None:
+        """The height (world z, metres) of `obj`'s centre at which its bottom (half its height
+        under the centre) passes CLEAR_M over every whole object in its way to the goal: one
+        with a point beside the straight horizontal line from its keypoint to the goal (not
+        behind its start or beyond its end: a cabinet the bowl starts in front of and is
+        carried away from), within `obj`'s half width and CLEAR_M of it. The goal's keypoint,
+        what holds it (a drawer's cabinet) and what the object stands on or in (a point under
+        its footprint: a cookie box, a drawer's cabinet) are not in its way. None when nothing
+        is."""
+        half = self.half_width(obj)
+        tops = [self.top(k) for k in self._whole()
+                if k.label != obj.label and k.label != goal.ref.label
+                and not goal.ref.label.startswith(f"{k.label} ")
+                and not any(_flat(p.xyz, obj.xyz) < half for p in self.kin(k))
+                and any(_beside(p.xyz, obj.xyz, goal.xyz) < half + CLEAR_M
+                        for p in self.kin(k))]
+        if not tops:
+            return None
+        return max(tops) + CLEAR_M + self.half_height(obj)
+
     def grasp_raise(self, obj: Keypoint) -> float:
         """How far over its keypoint (metres) a narrow object is grasped: TOP_M below its top,
         where that is above the keypoint (a tall bottle's keypoint lies 8 cm under its top,
@@ -365,7 +433,7 @@ def _grasp_radius(label: str) -> float:
     return max((r for noun, r in WIDE.items() if noun in _words(label)), default=0.0)
 
 
-def _place_target(scene: _Scene, o: Keypoint, phrase: str) -> str:
+def _place_target(scene: _Scene, o: Keypoint, phrase: str) -> _Target:
     """Where `o`'s centre goes, as a point expression over kp: the keypoint the phrase names,
     or, for "the front | back | left | right (side) of Y" ("in front of Y", "behind Y"), a
     point on the table beside Y on that side (`directions`: the viewer's), with a gap of
@@ -376,20 +444,23 @@ def _place_target(scene: _Scene, o: Keypoint, phrase: str) -> str:
                   phrase)
          or re.match(r"(?P<side>front of|behind)\s+(?P<ref>.+)", phrase))
     if not m:
-        return _KP.format(scene.resolve(phrase).id)
+        ref = scene.resolve(phrase)
+        return _Target(_KP.format(ref.id), ref, ref.xyz)
     side = {"front of": "front", "back": "behind"}.get(m["side"], m["side"])
     ref = scene.resolve(m["ref"])
     d = scene.dirs[side]
     reach = scene.reach_along(ref, d)
     off = (SIDE_M if reach is None else max(reach, 0.0)) + GAP_M + scene.half_width(o)
-    return (f"({_KP.format(ref.id)} + {_vec((d[0] * off, d[1] * off, o.xyz[2] - ref.xyz[2]))})")
+    shift = (d[0] * off, d[1] * off, o.xyz[2] - ref.xyz[2])
+    return _Target(f"({_KP.format(ref.id)} + {_vec(shift)})", ref,
+                   tuple(a + b for a, b in zip(ref.xyz, shift, strict=True)))
 
 
-def _pick_place(scene: _Scene, o: Keypoint, target: str, axis: Sequence[float] | None
+def _pick_place(scene: _Scene, o: Keypoint, goal: _Target, axis: Sequence[float] | None
                 ) -> list[_Stage]:
-    """Grasp `o`, lift it, carry it over `target` (a point expression over kp: where its centre
-    goes, `_place_target`) and set it down there."""
-    obj = _KP.format(o.id)
+    """Grasp `o`, lift it, carry it over `goal` (where its centre goes, `_place_target`) and set
+    it down there; lift and carry keep its bottom CLEAR_M over what stands in the way."""
+    obj, target = _KP.format(o.id), goal.expr
     # the held object's path: the hand's, shifted by where the object is now against the
     # hand (its keypoint is tracked and moves with it). Carry and place steer the object's
     # centre over the target's, not the hand: LIBERO's "on" wants the two within 3 cm,
@@ -402,6 +473,14 @@ def _pick_place(scene: _Scene, o: Keypoint, target: str, axis: Sequence[float] |
     # seeds 1020-1021)
     up = max(0.0, scene.half_height(o) - SET_M)
     release = f"{target} + {_vec((0, 0, RELEASE_M + up))}"
+    lift = f"max({target}[2], {o.xyz[2]:.3f}) + {LIFT_M + up:.3f}"
+    floor, ceiling = f"{target}[2] + {HOVER_M + up:.3f}", CEILING_M + up
+    # the centre's height at which the bottom clears the obstacles (None: nothing in the way);
+    # the carry then stays that high until the place comes down over the target
+    clear = scene.clearance(o, goal)
+    if clear is not None and clear > max(goal.xyz[2], o.xyz[2]) + LIFT_M + up:
+        lift, floor = f"max({lift}, {clear:.3f})", f"max({floor}, {clear:.3f})"
+        ceiling = max(ceiling, clear - goal.xyz[2] + HOVER_M)
     return [_grasp(obj, _grasp_radius(o.label), axis, scene.grasp_raise(o)),
             # up first, clear of what stands between (the hand dragged the bowl along the
             # table to the plate and lost it on the way: LIBERO dev seed 1021), and clear
@@ -409,17 +488,15 @@ def _pick_place(scene: _Scene, o: Keypoint, target: str, axis: Sequence[float] |
             # keypoint rises with it). Over the target alone, a bowl in a raised drawer
             # counted as lifted where it lay and was dragged into the drawer's wall
             # (LIBERO dev seed 1020)
-            _Stage("lift", f"soft_and(rise_to({held}, max({target}[2], {o.xyz[2]:.3f}) + "
-                           f"{LIFT_M + up:.3f}), gripper_held_closed(grip))"),
+            _Stage("lift", f"soft_and(rise_to({held}, {lift}), gripper_held_closed(grip))"),
             # over the target anywhere between HOVER_M and CEILING_M above it: a reach for
             # one point over it held the stage below its threshold while the policy
             # carried the bowl 5-7 cm over the plate and let it go there (LIBERO dev seed
             # 1021); with no ceiling, it carried a bottle 29 cm over the cabinet and spent
             # the episode's last 9 chunks coming down (goal dev seed 1021)
             _Stage("carry", f"soft_and(over({held}, {target}, radius={OVER_M}, "
-                            f"height={HOVER_M + up:.3f}, ceiling={CEILING_M + up:.3f}), "
-                            f"above_plane({held}[:, 1:], {target}[2] + "
-                            f"{HOVER_M + up:.3f}), gripper_held_closed(grip))"),
+                            f"height={HOVER_M + up:.3f}, ceiling={ceiling:.3f}), "
+                            f"above_plane({held}[:, 1:], {floor}), gripper_held_closed(grip))"),
             # down over it, and the gripper opens there and nowhere on the way (the stage
             # ends with the release)
             _Stage("place", f"soft_and(reach({held}, {target} + {_vec((0, 0, 0.03 + up))}, "
@@ -513,7 +590,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None,
         # Meta-World's push expert do (a "get behind, then push" program pulled the hand away
         # from the policy's own grasp: 0 / 10 under `position`)
         return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o)),
-                _Stage("push", f"soft_and(reach(traj, {target}, scale=0.04), "
+                _Stage("push", f"soft_and(reach(traj, {target.expr}, scale=0.04), "
                                "gripper_held_closed(grip))")]
 
     # the whole sentence must parse: a direction word it does not know is refused, not read as
