@@ -334,7 +334,7 @@ class _Scene:
         bottom: the highest point of a lower object under it (one with a point within its
         half width: a bowl on a cabinet), else the scene's lowest point (the table)."""
         high = max(k.xyz[2] for k in self.kin(obj))
-        if any(obj.label.startswith(f"{k.label} ") for k in self.kps):
+        if obj not in self._whole():
             return high
         half = self.half_width(obj)
         under = [max(p.xyz[2] for p in self.kin(k)) for k in self._whole()
