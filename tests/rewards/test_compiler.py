@@ -381,8 +381,10 @@ def test_a_cabinet_s_drawer_is_opened_by_its_level(instruction, handle):
     program = compile_instruction(instruction, GOAL)
     assert [s.name for s in program.stages] == ["reach handle", "open"]
     assert f"kp[{handle}]" in program.stages[0].source
-    assert "0.070, 0.998" in program.stages[1].source  # pulled out along body -> handle
-    assert "-0.070, -0.998" in compile_instruction("close the top drawer", GOAL).stages[1].source
+    # out of the cabinet's face: its drawers lie 1 cm in front of its centre (no surface
+    # points, so no face line: `test_compiler_frame` has those)
+    assert "0.000, 1.000" in program.stages[1].source
+    assert "-0.000, -1.000" in compile_instruction("close the top drawer", GOAL).stages[1].source
     with pytest.raises(CompileError, match="which drawer"):
         compile_instruction("open the drawer", GOAL)
 

@@ -1,5 +1,7 @@
 """The compiler's direction words in a suite's frame, and places beside an object."""
 
+import math
+
 import pytest
 import torch
 
@@ -109,9 +111,11 @@ CABINET = [Keypoint(0, "akita black bowl 1", (-0.10, 0.05, 0.93)),
 
 def test_a_robot_that_grasps_handles_closes_on_the_drawer_s_and_pulls_it_out():
     """With `grasp_handles` the drawer opens by a close at its handle (a gripper event, not
-    the planned chunk's reward, ends the stage) and a pull, fingers shut, to OPEN_M out along
-    body -> handle; the hand that let go of the handle, or stopped short, scores low."""
-    from vls.rewards.compiler import OPEN_M
+    the planned chunk's reward, ends the stage) and a pull, fingers shut, along body -> handle
+    (no cabinet in this table): to its stop (OPEN_FULL_M out) when opening it is the task, OPEN_M
+    when something goes in next; the hand that let go of the handle, or stopped short, scores
+    low."""
+    from vls.rewards.compiler import OPEN_FULL_M, OPEN_M
 
     program = compile_instruction("open the top drawer", CABINET, grasp_handles=True)
     assert [s.name for s in program.stages] == ["grasp", "open"]
@@ -124,18 +128,77 @@ def test_a_robot_that_grasps_handles_closes_on_the_drawer_s_and_pulls_it_out():
     kp = program.keypoint_tensor()
     pull = program.stage_function(1)
     handle = kp[2] - torch.tensor([HANDLE_M, 0.0, 0.0])  # the bar's middle, where it is held
-    out = handle + torch.tensor([OPEN_M, 0.0, 0.0])
     w = torch.linspace(0, 1, 9)[:, None]
 
-    def scored(end, grip):
-        return float(pull(((1 - w) * handle + w * end)[None], kp, torch.full((1, 8), grip)))
+    def scored(fn, end, grip):
+        return float(fn(((1 - w) * handle + w * end)[None], kp, torch.full((1, 8), grip)))
 
-    assert scored(out, 1.0) > 0.8
-    assert scored(out, -1.0) < 0.3  # let go
-    assert scored(handle + torch.tensor([OPEN_M / 3, 0.0, 0.0]), 1.0) < 0.5  # short of out
+    out = handle + torch.tensor([OPEN_FULL_M, 0.0, 0.0])
+    assert scored(pull, out, 1.0) > 0.8
+    assert scored(pull, out, -1.0) < 0.3  # let go
+    for short in (OPEN_FULL_M / 3, OPEN_M):  # short of its stop: a bowl's width is not open
+        assert scored(pull, handle + torch.tensor([short, 0.0, 0.0]), 1.0) < 0.5
     both = compile_instruction("open the top drawer and put the bowl inside", CABINET,
                                grasp_handles=True)
     assert [s.name for s in both.stages] == ["grasp", "open", "grasp", "lift", "carry", "place"]
+    room = both.stage_function(1)  # opened for the bowl: a bowl's width out
+    assert scored(room, handle + torch.tensor([OPEN_M, 0.0, 0.0]), 1.0) > 0.8
+    assert scored(room, out, 1.0) < 0.5
     # without it (Meta-World's arm hooks its handle) the program is as before
     hooked = compile_instruction("open the top drawer", CABINET)
     assert [s.name for s in hooked.stages] == ["reach handle", "open"]
+
+
+def cabinet(angle: float, open_top: bool = False) -> list[Keypoint]:
+    """A cabinet as grounding lists it, turned by `angle` (radians) about z: its drawers slide
+    out along (-sin, cos). Each drawer's keypoint and surface points are the centres of what
+    the camera sees: spread along a shut drawer's face, and, for an open one, over its inside
+    too; the handles' keypoints sit off the faces' middles (the views' bias)."""
+    c, s = math.cos(angle), math.sin(angle)
+
+    def at(u: float, v: float, z: float) -> tuple[float, float, float]:  # u: along the face
+        return (0.05 + c * u - s * v, -0.25 + s * u + c * v, z)
+
+    kps = [Keypoint(0, "akita black bowl 1", (-0.10, 0.05, 0.93)),
+           Keypoint(1, "wooden cabinet 1", at(0.0, 0.0, 1.02))]
+    for level, z in (("top", 1.09), ("middle", 1.02), ("bottom", 0.95)):
+        out = 0.10 if open_top and level == "top" else 0.0
+        face = [(-0.04, 0.09), (0.0, 0.09), (0.05, 0.09)]
+        if out:  # its inside shows: points deep in it, across the face's line
+            face = [(-0.03, 0.09 + out), (0.04, 0.05 + out), (0.0, 0.12 + out)]
+        n = len(kps)
+        kps.append(Keypoint(n, f"wooden cabinet 1 {level} drawer", at(0.005, 0.09 + out, z)))
+        kps += [Keypoint(n + 1 + i, f"wooden cabinet 1 {level} drawer point {i + 1}",
+                         at(u, v, z)) for i, (u, v) in enumerate(face)]
+        kps.append(Keypoint(len(kps), f"wooden cabinet 1 {level} drawer handle",
+                            at(0.03, 0.10 + out, z)))
+    return kps
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.45, -0.3])
+@pytest.mark.parametrize("open_top", [False, True])
+def test_a_drawer_is_pulled_out_of_its_cabinet_s_face(angle, open_top):
+    """Out at right angles to the line the shut drawers' faces lie on, whatever the handles'
+    keypoints say (theirs, body -> handle, is 68 degrees off here); an open drawer's inside is
+    left out of the line. Without the cabinet in the table: body -> handle, as before."""
+    from vls.rewards.compiler import _Scene
+
+    table = cabinet(angle, open_top)
+    scene = _Scene(table)
+    want = (-math.sin(angle), math.cos(angle))
+    for level in ("top", "middle", "bottom"):
+        handle = scene.find(f"{level} drawer handle")
+        d = scene.pull_direction(scene.find(f"{level} drawer"), handle, (0.0, 1.0, 0.0))
+        assert d[0] * want[0] + d[1] * want[1] > math.cos(math.radians(1))
+        assert d[2] == 0.0
+    program = compile_instruction("open the middle drawer", table, grasp_handles=True)
+    axis = f"{want[0]:.3f}, {want[1]:.3f}".replace("-0.000", "0.000")
+    assert axis in program.stages[0].source.replace("-0.000", "0.000")  # its approach
+    # no cabinet: the drawer's body -> handle
+    alone = [k for k in table if k.label != "wooden cabinet 1"]
+    scene = _Scene(alone)
+    body, handle = scene.find("middle drawer"), scene.find("middle drawer handle")
+    d = scene.pull_direction(body, handle, (0.0, 1.0, 0.0))
+    raw = [h - b for h, b in zip(handle.xyz[:2], body.xyz[:2], strict=True)]
+    n = math.hypot(*raw)
+    assert d[:2] == pytest.approx((raw[0] / n, raw[1] / n))

@@ -16,6 +16,7 @@ metres. "flip" / "toggle" a switch or lever moves it up.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -91,9 +92,15 @@ SHUT_M = 0.02
 # ... and a tall one with its finger pads (about 2 cm long) TOP_M below its visible top: on the
 # object's upper part with a centimetre and a half to spare, the palm clear of the top
 TOP_M = 0.025
-# A drawer opened by its handle is pulled OPEN_M (metres) out: about a bowl's width (12-15 cm
-# across in the views), so that one fits in
-OPEN_M = 0.12
+# A drawer's face is seen as a line where its grounded points spread over FACE_SPREAD_M
+# (metres, RMS) along it and less than FACE_FLAT of that (in second moments) across it
+FACE_SPREAD_M, FACE_FLAT = 0.01, 0.05
+# A drawer opened by its handle for something to go in is pulled OPEN_M (metres) out: about a
+# bowl's width (12-15 cm across in the views), so that one fits in. One opened for its own sake
+# is pulled to its stop: towards OPEN_FULL_M out, farther than a drawer of the cabinets in the
+# views travels (the cabinet is 13-19 cm deep in them). Pulled 12 cm, LIBERO's middle
+# drawer stood 11.7 cm open, short of what its "open" predicate asks (goal dev seed 1020)
+OPEN_M, OPEN_FULL_M = 0.12, 0.20
 # ... by the middle of its bar, HANDLE_M (metres) behind the face the camera sees: half a bar's
 # depth (1-2 cm in the views)
 HANDLE_M = 0.01
@@ -375,12 +382,72 @@ class _Scene:
         shorter than that."""
         return max(0.0, self.half_height(obj) - TOP_M)
 
+    def pull_direction(self, body: Keypoint | None, handle: Keypoint,
+                       default: Sequence[float]) -> tuple[float, ...]:
+        """The horizontal unit vector a drawer slides out along, from the furniture it belongs
+        to (the whole object whose label begins its label: "wooden cabinet 1" for "wooden
+        cabinet 1 middle drawer"): at right angles to the line its closed drawers' faces lie
+        on (`_face_line`), out of the furniture's centre; where no face is seen as a line,
+        from that centre to its drawers (summed); without furniture, from the drawer's body to
+        its handle (`_direction_of`). The grounded handle and body keypoints are the centres
+        of what the camera sees of each, and their difference missed LIBERO's cabinet's slide
+        axis by 14-80 degrees on goal's dev scenes (seeds 1020-1024, 47-74 for the middle and
+        bottom drawers; the hand pulled the bar sideways and it slid out of the fingers) and by
+        5-59 on spatial's; the centre-to-drawers sum by 1-29; the faces' line by under 0.5 on
+        all twelve scenes measured (goal and spatial, shut and open drawers)."""
+        owner = next((w for w in self._whole() if handle.label.startswith(f"{w.label} ")),
+                     None)
+        drawers = [] if owner is None else [
+            k for k in self.kin(owner) if k is not owner and _words(k.label)[-1] == "drawer"]
+        if not drawers:
+            return _direction_of(body, handle, default)
+        out = [sum(k.xyz[i] - owner.xyz[i] for k in drawers) for i in (0, 1)]
+        line = _face_line([[p.xyz[:2] for p in (k, *self.parts(k))] for k in drawers])
+        if line is not None:
+            d = (-line[1], line[0])
+            s = 1.0 if d[0] * out[0] + d[1] * out[1] >= 0 else -1.0
+            return (s * d[0], s * d[1], 0.0)
+        n = (out[0] ** 2 + out[1] ** 2) ** 0.5
+        return (out[0] / n, out[1] / n, 0.0) if n > 1e-6 else _direction_of(body, handle, default)
+
     def find(self, *nouns: str) -> Keypoint | None:
         for noun in nouns:
             found = self.matches(noun)
             if len(found) == 1:
                 return found[0]
         return None
+
+
+def _face_line(groups: Sequence[Sequence[Sequence[float]]]) -> tuple[float, float] | None:
+    """The horizontal direction (a unit xy vector) of the line that drawers' faces lie on,
+    from each drawer's grounded points (its keypoint and surface points, xy metres): a shut
+    drawer shows its face, whose points lie along one line (spread over FACE_SPREAD_M, their
+    smaller principal spread under FACE_FLAT of the larger); an open one shows its inside
+    too, and is left out. The pooled principal axis of the faces' points, each drawer's taken
+    about its own mean; None where no drawer's face is seen as a line."""
+    pooled = []
+    for g in groups:
+        if len(g) < 2:
+            continue
+        mx, my = (sum(p[i] for p in g) / len(g) for i in (0, 1))
+        c = [(p[0] - mx, p[1] - my) for p in g]
+        lo, hi, _ = _spread(c)
+        if hi >= FACE_SPREAD_M ** 2 and lo <= FACE_FLAT * hi:
+            pooled += c
+    if not pooled:
+        return None
+    _, _, theta = _spread(pooled)
+    return (math.cos(theta), math.sin(theta))
+
+
+def _spread(c: Sequence[tuple[float, float]]) -> tuple[float, float, float]:
+    """The smaller and larger principal second moments (m^2) of centred xy points and the
+    angle (radians) of the larger's axis."""
+    a = sum(x * x for x, _ in c) / len(c)
+    b = sum(x * y for x, y in c) / len(c)
+    d = sum(y * y for _, y in c) / len(c)
+    r = math.hypot((a - d) / 2, b)
+    return (a + d) / 2 - r, (a + d) / 2 + r, 0.5 * math.atan2(2 * b, a - d)
 
 
 def _direction_of(body: Keypoint | None, handle: Keypoint, default: Sequence[float]
@@ -507,7 +574,9 @@ def _pick_place(scene: _Scene, o: Keypoint, goal: _Target, axis: Sequence[float]
 
 
 def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None,
-          grasp_handles: bool = False) -> list[_Stage]:
+          grasp_handles: bool = False, then: bool = False) -> list[_Stage]:
+    """The stages for `text`; `then`: another task follows it (a drawer opened for something
+    to go in is opened that far, not to its stop)."""
     t = " ".join(text.lower().replace(",", " ").split())
     # two tasks in one: "open the top drawer and put the bowl inside" (inside: the drawer just
     # opened); each half is planned on its own and the stages run in order
@@ -518,7 +587,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None,
         level = re.search(r"\b(top|middle|bottom)\b", m["first"])
         drawer = f"the {level.group(1)} drawer" if level else "the drawer"
         second = re.sub(r"\s+(?:inside|in it|into it)$", f" in {drawer}", second)
-        return (_plan(m["first"], scene, axis, grasp_handles)
+        return (_plan(m["first"], scene, axis, grasp_handles, then=True)
                 + _plan(second, scene, axis, grasp_handles))
     level = re.search(r"\b(top|middle|bottom)\b", t)
     if re.search(r"\bdrawer\b", t) and not re.search(r"\b(?:put|place|drop|stack)\b", t):
@@ -637,7 +706,7 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None,
             raise CompileError(f"which drawer? {', '.join(repr(k.label) for k in many)}" if len(
                 many) > 1 else f"no drawer in the scene; keypoints: {scene.labels()}")
         body = scene.find(f"{which}drawer body", f"{which}drawer")
-        pull = _direction_of(body, handle, scene.dirs["toward"])
+        pull = scene.pull_direction(body, handle, scene.dirs["toward"])
         sign = 1.0 if m["verb"] in ("open", "pull out", "pull open") else -1.0
         if sign > 0 and grasp_handles:
             # The fingers close round the handle's bar and pull it to where the open drawer's
@@ -649,7 +718,8 @@ def _plan(text: str, scene: _Scene, axis: Sequence[float] | None = None,
             # face the camera sees (closed at the keypoint, the pads caught the bar's front
             # edge and slid off it as the hand pulled, three times; dev seed 1020)
             at = f"({kp.format(handle.id)} - {_vec([HANDLE_M * v for v in pull])})"
-            end = [h + (OPEN_M - HANDLE_M) * v for h, v in zip(handle.xyz, pull, strict=True)]
+            travel = OPEN_M if then else OPEN_FULL_M
+            end = [h + (travel - HANDLE_M) * v for h, v in zip(handle.xyz, pull, strict=True)]
             return [_grasp(at, along=pull),
                     _Stage("open", f"soft_and(reach(traj, {_vec(end)}, scale=0.04), "
                                    "gripper_held_closed(grip))")]
