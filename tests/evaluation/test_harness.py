@@ -181,7 +181,7 @@ def test_itps_objective_is_one_reach_to_the_instruction_s_target():
 
 def test_the_offline_compiler_reads_every_grounded_keypoint(monkeypatch):
     """The compiler takes a tall object's grasp and release heights from its surface points
-    (`compiler._Scene.half_height`): the table it gets must hold them, as a VLM's does."""
+    (`scene.Scene.half_height`): the table it gets must hold them, as a VLM's does."""
     import vls.evaluation.episode as episode
 
     class Seen(Exception):

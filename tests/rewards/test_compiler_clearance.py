@@ -3,8 +3,9 @@
 import pytest
 import torch
 
-from vls.rewards.compiler import CLEAR_M, _Scene, compile_instruction
+from vls.rewards.compiler import CLEAR_M, compile_instruction
 from vls.rewards.program import Keypoint
+from vls.rewards.scene import Scene
 
 LIBERO = {"front": (1.0, 0.0), "ahead": (1.0, 0.0), "closing_axis": (0.0, 1.0)}
 TABLE_Z = 0.905  # the lowest grounded point: the plate's rim on the table
@@ -79,7 +80,7 @@ def test_an_object_on_another_reaches_its_own_height_above_it():
     """A bowl standing on the cabinet: its box's bottom is the cabinet's top, not the table."""
     kps = scene(0.40) + [Keypoint(8, "akita black bowl 2", (0.25, 0.0, 1.16)),
                          Keypoint(9, "akita black bowl 2 point 1", (0.25, 0.03, 1.17))]
-    s = _Scene(kps, LIBERO["front"], LIBERO["ahead"])
+    s = Scene(kps, LIBERO["front"], LIBERO["ahead"])
     cabinet_top = 1.09  # its drawer's keypoint, the highest of the cabinet's points
     assert s.top(kps[8]) == pytest.approx(2 * 1.16 - cabinet_top)
     assert s.top(kps[4]) == pytest.approx(2 * 1.0475 - TABLE_Z)  # the rack stands on the table

@@ -181,10 +181,10 @@ def test_a_drawer_is_pulled_out_of_its_cabinet_s_face(angle, open_top):
     """Out at right angles to the line the shut drawers' faces lie on, whatever the handles'
     keypoints say (theirs, body -> handle, is 68 degrees off here); an open drawer's inside is
     left out of the line. Without the cabinet in the table: body -> handle, as before."""
-    from vls.rewards.compiler import _Scene
+    from vls.rewards.scene import Scene
 
     table = cabinet(angle, open_top)
-    scene = _Scene(table)
+    scene = Scene(table)
     want = (-math.sin(angle), math.cos(angle))
     for level in ("top", "middle", "bottom"):
         handle = scene.find(f"{level} drawer handle")
@@ -196,7 +196,7 @@ def test_a_drawer_is_pulled_out_of_its_cabinet_s_face(angle, open_top):
     assert axis in program.stages[0].source.replace("-0.000", "0.000")  # its approach
     # no cabinet: the drawer's body -> handle
     alone = [k for k in table if k.label != "wooden cabinet 1"]
-    scene = _Scene(alone)
+    scene = Scene(alone)
     body, handle = scene.find("middle drawer"), scene.find("middle drawer handle")
     d = scene.pull_direction(body, handle, (0.0, 1.0, 0.0))
     raw = [h - b for h, b in zip(handle.xyz[:2], body.xyz[:2], strict=True)]

@@ -199,7 +199,7 @@ def _reasoning(spec: EpisodeSpec, method: Any, env: Any, ckpt: Any, instruction:
     if not method.steered:
         return _Steering()
     # all grounded keypoints, as a model reads them off the image: the compiler, too, takes a
-    # tall object's grasp height from its surface points (`compiler._Scene.grasp_raise`)
+    # tall object's grasp height from its surface points (`scene.Scene.grasp_raise`)
     kinds = ("centre", "surface")
     source, kp_cams = keypoint_source(env, spec.suite, spec.keypoints, kinds)
     # the protocol's label: exact simulator keypoints are an oracle, RGB-D grounding is not
