@@ -115,7 +115,8 @@ def _rewards_check(args: argparse.Namespace) -> int:
 def _rewards_compile(args: argparse.Namespace) -> int:
     from vls.rewards.cli import compile_to_json
 
-    ok, text = compile_to_json(args.instruction, args.keypoints, horizon=args.horizon)
+    ok, text = compile_to_json(args.instruction, args.keypoints, horizon=args.horizon,
+                               suite=args.suite)
     print(text, file=sys.stdout if ok else sys.stderr)
     return 0 if ok else 1
 
@@ -124,7 +125,7 @@ def _rewards_synthesize(args: argparse.Namespace) -> int:
     from vls.vlm.cli import synthesize_to_json
 
     ok, out, log = synthesize_to_json(args.instruction, args.keypoints, args.image, args.vlm,
-                                      args.cache, args.horizon, args.timeout)
+                                      args.cache, args.horizon, args.timeout, args.suite)
     if out:
         print(out)
     print(log, file=sys.stderr)
@@ -209,6 +210,11 @@ def _collect(args: argparse.Namespace) -> int:
     return 0
 
 
+SUITE_FRAME_HELP = ("the suite whose scene the keypoints are (its direction frame and robot: "
+                    "LIBERO's front is +x and its Panda grasps drawer handles); default: "
+                    "Meta-World's frame, which the tabletop shares")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from vls.envs.suites import SUITES
 
@@ -249,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--keypoints", required=True,
                       help='JSON: [{"id": 0, "label": "red cube", "xyz": [x, y, z]}, ...]')
     comp.add_argument("--horizon", type=_positive, default=16, help="chunk length T (16)")
+    comp.add_argument("--suite", choices=SUITES, default=None, help=SUITE_FRAME_HELP)
     comp.set_defaults(func=_rewards_compile)
     syn = rewards_sub.add_parser(
         "synthesize", help="a VLM (or the offline compiler) writes the program; prints its JSON "
@@ -261,6 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--cache", help="folder caching requests and answers (replay:DIR reads it)")
     syn.add_argument("--timeout", type=float, default=60.0, help="seconds per request (60)")
     syn.add_argument("--horizon", type=_positive, default=16, help="chunk length T (16)")
+    syn.add_argument("--suite", choices=SUITES, default=None, help=SUITE_FRAME_HELP)
     syn.set_defaults(func=_rewards_synthesize)
 
     tasks = sub.add_parser("tasks", help="list a suite's tasks, groups and instructions")

@@ -63,3 +63,24 @@ def test_compile_errors_are_one_line(kp_file, tmp_path):
     assert "Traceback" not in run.stderr
     missing = vls("rewards", "compile", "lift the red cube", "--keypoints", str(tmp_path / "no"))
     assert missing.returncode == 1 and "no such file" in missing.stderr
+
+
+def test_compile_reads_the_scene_in_its_suite_s_frame(tmp_path):
+    """`--suite` gives the compiler the suite's frame and robot: on LIBERO the Panda closes on
+    a drawer's handle and pulls (Meta-World's arm, the default, hooks it), and "in front of"
+    is +x; an unknown suite is refused by argparse, before any compile."""
+    table = [{"id": 0, "label": "akita black bowl 1", "xyz": [-0.10, 0.05, 0.93]},
+             {"id": 1, "label": "wooden cabinet 1 top drawer", "xyz": [-0.27, -0.27, 1.09]},
+             {"id": 2, "label": "wooden cabinet 1 top drawer handle", "xyz": [-0.17, -0.27, 1.09]}]
+    path = tmp_path / "keypoints.json"
+    path.write_text(json.dumps({"keypoints": table}))
+    names = {}
+    for suite in (None, "libero-goal"):
+        run = vls("rewards", "compile", "open the top drawer", "--keypoints", str(path),
+                  *(("--suite", suite) if suite else ()))
+        assert run.returncode == 0, run.stderr
+        names[suite] = [s["name"] for s in json.loads(run.stdout)["stages"]]
+    assert names == {None: ["reach handle", "open"], "libero-goal": ["grasp", "open"]}
+    bad = vls("rewards", "compile", "open the top drawer", "--keypoints", str(path),
+              "--suite", "libero-nowhere")
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr

@@ -10,6 +10,7 @@ import pytest
 from tests.vlm.conftest import GOOD, GOOD_SOURCE, KEYPOINTS, answer, backend_for
 from tests.vlm.fake_server import Reply
 from vls.rewards.compiler import compile_instruction
+from vls.rewards.program import Keypoint
 from vls.vlm import SynthesisError, synthesize_program
 from vls.vlm.prompts import program_system
 
@@ -109,3 +110,23 @@ def test_offline_backend_is_the_compiler():
     program, log = synthesize_program(INSTRUCTION, KEYPOINTS, None)
     assert log.calls == 0 and log.backend == "offline"
     assert program.to_dict() == compile_instruction(INSTRUCTION, KEYPOINTS).to_dict()
+
+
+def test_the_fallback_compiles_in_the_suite_s_frame(server):
+    """A model that never answers well falls back to the offline compiler in the frame the
+    episode passes (`Suite.compiler_frame()`): a LIBERO Panda grasps the drawer's handle where
+    Meta-World's frame would hook it; the offline backend alone takes the frame too."""
+    table = [Keypoint(0, "wooden cabinet 1 top drawer", (-0.27, -0.27, 1.09)),
+             Keypoint(1, "wooden cabinet 1 top drawer handle", (-0.17, -0.27, 1.09))]
+    frame = {"grasp_handles": True, "front": (1.0, 0.0), "ahead": (1.0, 0.0)}
+    server.push("no", "no")
+    program, log = synthesize_program("open the top drawer", table, backend_for(server),
+                                      repairs=1, frame=frame)
+    assert log.fallback.startswith("offline compiler")
+    assert [s.name for s in program.stages] == ["grasp", "open"]
+    assert program.to_dict() == compile_instruction("open the top drawer", table,
+                                                    **frame).to_dict()
+    alone, _ = synthesize_program("open the top drawer", table, None, frame=frame)
+    assert [s.name for s in alone.stages] == ["grasp", "open"]
+    plain, _ = synthesize_program("open the top drawer", table, None)
+    assert [s.name for s in plain.stages] == ["reach handle", "open"]

@@ -108,11 +108,12 @@ def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, source: Any, table:
 
     backend = make_backend(spec.vlm, cache_dir=spec.vlm_cache)
     camera = VLM_CAMERA[spec.suite]
+    frame = get_suite(spec.suite).compiler_frame()
     cams = env.cameras((camera,))
     try:
         program, log = synthesize_program(instruction, table, backend,
                                           vlm_image(env, cams, camera, source), horizon,
-                                          particles=method.steering.particles)
+                                          particles=method.steering.particles, frame=frame)
     except BaseException as e:
         cams.close()
         if isinstance(e, SynthesisError):
@@ -123,8 +124,7 @@ def _vlm_reasoning(spec: EpisodeSpec, method: Any, env: Any, source: Any, table:
     record.update(reward_synthesis_calls=log.calls, reward_synthesis_repairs=log.repairs,
                   reward_synthesis_fallback=log.fallback)
     try:  # the offline program takes over if the model's raises at run time
-        fallback = compile_instruction(instruction, table, horizon,
-                                       **get_suite(spec.suite).compiler_frame())
+        fallback = compile_instruction(instruction, table, horizon, **frame)
     except RewardProgramError:
         fallback = None
     manager = (VLMStageManager(backend, image=lambda: vlm_image(env, cams, camera, source))

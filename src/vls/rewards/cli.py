@@ -66,10 +66,23 @@ def read_keypoints(path: str) -> list:
     return parse_keypoints(data)
 
 
-def compile_to_json(instruction: str, keypoints_path: str, horizon: int = 16) -> tuple[bool, str]:
+def suite_frame(suite: str | None) -> dict:
+    """The compiler's robot and direction frame for `suite` (`Suite.compiler_frame()`); {}
+    (Meta-World's, which the tabletop shares) for None."""
+    if suite is None:
+        return {}
+    from vls.envs.suites import get_suite
+
+    return get_suite(suite).compiler_frame()
+
+
+def compile_to_json(instruction: str, keypoints_path: str, horizon: int = 16,
+                    suite: str | None = None) -> tuple[bool, str]:
+    """`suite`: the scene's (its frame and robot: LIBERO's front is +x and its Panda grasps
+    drawer handles); None: Meta-World's frame."""
     try:
         program = compile_instruction(instruction, read_keypoints(keypoints_path),
-                                      horizon=horizon)
+                                      horizon=horizon, **suite_frame(suite))
         return True, program.to_json()
     except RewardProgramError as e:
         return False, f"error: {e}"

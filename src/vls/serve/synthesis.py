@@ -67,7 +67,7 @@ def synthesize_program(backend: Any, instruction: str, table: list[Keypoint], ho
     from vls.rewards.sandbox import RewardProgramError
     from vls.vlm import synthesize_program as vlm_program
 
-    program, _ = vlm_program(instruction, table, backend, image, horizon)
+    program, _ = vlm_program(instruction, table, backend, image, horizon, frame=frame)
     try:
         fallback = compile_instruction(instruction, table, horizon, **frame)
     except RewardProgramError:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 
-from vls.rewards.cli import read_keypoints
+from vls.rewards.cli import read_keypoints, suite_frame
 from vls.rewards.sandbox import RewardProgramError
 from vls.vlm.base import VLMError
 from vls.vlm.images import PNG_SIGNATURE
@@ -35,12 +35,14 @@ def _image(path: str | None) -> bytes | None:
 
 def synthesize_to_json(instruction: str, keypoints_path: str, image_path: str | None = None,
                        vlm: str = "offline", cache: str | None = None, horizon: int = 16,
-                       timeout_s: float = 60.0) -> tuple[bool, str, str]:
+                       timeout_s: float = 60.0, suite: str | None = None
+                       ) -> tuple[bool, str, str]:
     try:
         keypoints = read_keypoints(keypoints_path)
         image = _image(image_path)
         backend = make_backend(vlm, cache_dir=cache, timeout_s=timeout_s)
-        program, log = synthesize_program(instruction, keypoints, backend, image, horizon)
+        program, log = synthesize_program(instruction, keypoints, backend, image, horizon,
+                                          frame=suite_frame(suite))
         return True, program.to_json(), "synthesis: " + json.dumps(log.to_dict())
     except SynthesisError as e:
         return False, "", f"error: {e}\nsynthesis: {json.dumps(e.log.to_dict())}"

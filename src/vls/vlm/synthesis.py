@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 from vls.rewards.compiler import compile_instruction
 from vls.rewards.program import Keypoint, RewardProgram, compile_program
@@ -48,9 +49,11 @@ class SynthesisError(RewardProgramError):
         self.log = log or SynthesisLog("unknown")
 
 
-def offline_program(instruction: str, keypoints: Sequence[Keypoint], horizon: int = 16
-                    ) -> RewardProgram:
-    return compile_instruction(instruction, keypoints, horizon)
+def offline_program(instruction: str, keypoints: Sequence[Keypoint], horizon: int = 16,
+                    frame: dict[str, Any] | None = None) -> RewardProgram:
+    """The offline compiler's program; `frame`: its robot and direction frame
+    (`Suite.compiler_frame()`), None: Meta-World's."""
+    return compile_instruction(instruction, keypoints, horizon, **(frame or {}))
 
 
 def _assemble(instruction: str, keypoints: Sequence[Keypoint], stages: list[dict],
@@ -64,17 +67,21 @@ def _assemble(instruction: str, keypoints: Sequence[Keypoint], stages: list[dict
 def synthesize_program(instruction: str, keypoints: Sequence[Keypoint],
                        backend: VLMBackend | None, image: bytes | None = None,
                        horizon: int = 16, repairs: int = MAX_REPAIRS,
-                       previous: RewardProgram | None = None, particles: int = 10
+                       previous: RewardProgram | None = None, particles: int = 10,
+                       frame: dict[str, Any] | None = None
                        ) -> tuple[RewardProgram, SynthesisLog]:
     """The program and its log. `backend` None: the offline compiler alone (calls = 0).
     `image`: PNG bytes of the (annotated) camera image, sent with every request. The model's
-    program is checked at the policy's `horizon` and the steering's `particles`."""
+    program is checked at the policy's `horizon` and the steering's `particles`. `frame`: the
+    suite's `compiler_frame()` for the offline compiler, alone or as the fallback (without
+    it, a LIBERO scene's fallback read "front" in Meta-World's frame and hooked drawers the
+    Panda grasps)."""
     if not isinstance(instruction, str) or not instruction.strip():
         raise RewardProgramError("the instruction is empty")
     if not keypoints:
         raise RewardProgramError("the keypoint table is empty")
     if backend is None:
-        return offline_program(instruction, keypoints, horizon), SynthesisLog("offline")
+        return offline_program(instruction, keypoints, horizon, frame), SynthesisLog("offline")
     log = SynthesisLog(backend.name)
     system = prompts.program_system()
     first = prompts.program_user(instruction, keypoints, image is not None)
@@ -101,16 +108,17 @@ def synthesize_program(instruction: str, keypoints: Sequence[Keypoint],
             user = prompts.repair_user(first, answer, why)
     else:
         why = f"no valid program after {repairs} repair round(s); last error: {why}"
-    return _fall_back(instruction, keypoints, horizon, previous, log, why), log
+    return _fall_back(instruction, keypoints, horizon, previous, log, why, frame), log
 
 
 def _fall_back(instruction: str, keypoints: Sequence[Keypoint], horizon: int,
-               previous: RewardProgram | None, log: SynthesisLog, why: str) -> RewardProgram:
+               previous: RewardProgram | None, log: SynthesisLog, why: str,
+               frame: dict[str, Any] | None = None) -> RewardProgram:
     if previous is not None:
         log.fallback = f"previous program ({why})"
         return previous
     try:
-        program = offline_program(instruction, keypoints, horizon)
+        program = offline_program(instruction, keypoints, horizon, frame)
     except RewardProgramError as e:
         log.fallback = f"none ({why}; the offline compiler failed too: {e})"
         raise SynthesisError(f"no reward program: {why}; offline compiler: {e}", log) from None
