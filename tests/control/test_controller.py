@@ -149,6 +149,26 @@ def test_gripper_events_grasp_and_drop(ckpt):
     assert c._execution_events(pts.positions(), hand) == []
 
 
+def test_move_gain_raises_the_ceiling_of_the_stages_that_move_what_is_held(ckpt):
+    """`move_gain`: the lift (no gripper event) starts at move_gain * lambda_max / 2; the
+    grasp (ends with a close) and a re-grasp after a drop at lambda_max / 2."""
+    env = TabletopEnv("lift-red")
+    env.reset(seed=4)
+    pts = _Points()
+    program = compile_instruction("lift the red cube", pts.table())
+    assert [s.gripper for s in program.stages] == ["close", None]
+    config = ControllerConfig(lambda_max=8.0, move_gain=1.5)
+    c = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt), config)
+    c.begin(program, pts)
+    assert c.strength.current == 4.0  # the grasp
+    c._apply(Event.CLOSED, 0.5)
+    assert c.stage == 1 and c.strength.current == 6.0  # the lift
+    c._apply(Event.DROPPED, 0.5)
+    assert c.stage == 0 and c.strength.current == 4.0
+    with pytest.raises(ValueError, match="move_gain"):
+        ControllerConfig(move_gain=-1.0)
+
+
 def test_finger_signal_grasps_and_drops(ckpt):
     """With the state's finger joints named, a close is a grasp only if the fingers stopped
     apart (something is between them), and the fingers shutting while closed is a drop."""

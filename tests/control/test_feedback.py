@@ -55,6 +55,23 @@ def test_lambda_falls_as_the_reward_improves():
     assert s.boost == 1.5 and s.update(0.3) == pytest.approx(1.5)
 
 
+def test_a_stage_s_scale_multiplies_its_ceiling():
+    """`new_stage(scale)`: the stage's first chunk at scale * lambda_max / 2, its schedule and
+    its retries' cap under scale * lambda_max; the next stage starts from its own scale."""
+    s = AdaptiveStrength(8.0)
+    s.new_stage(1.5)
+    assert s.current == 6.0
+    plain = AdaptiveStrength(8.0)
+    for r in (0.2, 0.4, 0.1):
+        assert s.update(r) == pytest.approx(1.5 * plain.update(r))
+    s.strengthen(10.0, cap=4.0)
+    assert s.current <= 0.5 * 8.0 * 1.5 * 4.0
+    s.new_stage()
+    assert s.current == 4.0 and s.update(0.3) == pytest.approx(AdaptiveStrength(8.0).update(0.3))
+    with pytest.raises(ValueError, match="scale"):
+        s.new_stage(float("nan"))
+
+
 def test_schmitt_trigger_does_not_chatter_on_noisy_rewards():
     rng = np.random.default_rng(0)
     for centre in (0.8, 0.6):  # noise around either threshold

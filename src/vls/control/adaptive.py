@@ -37,21 +37,25 @@ class AdaptiveStrength:
         self.lambda_max, self.adaptive, self.base_floor = lambda_max, adaptive, base_floor
         self.base: float | None = None
         self.boost = 1.0  # raised by a stage manager's "retry with stronger guidance"
+        self.scale = 1.0  # the stage's own multiple of lambda_max (`new_stage`)
         self.current = 0.5 * lambda_max
 
-    def new_stage(self) -> None:
-        self.base, self.boost = None, 1.0
-        self.current = 0.5 * self.lambda_max
+    def new_stage(self, scale: float = 1.0) -> None:
+        """A new stage, whose ceiling is `scale` * lambda_max."""
+        if not (math.isfinite(scale) and scale >= 0):
+            raise ValueError(f"a stage's lambda scale must be finite and >= 0, got {scale!r}")
+        self.base, self.boost, self.scale = None, 1.0, scale
+        self.current = 0.5 * self.lambda_max * scale
 
     def strengthen(self, factor: float, cap: float) -> None:
         self.boost = min(self.boost * factor, cap)
-        self.current = min(self.current * factor, 0.5 * self.lambda_max * cap)
+        self.current = min(self.current * factor, 0.5 * self.lambda_max * self.scale * cap)
 
     def update(self, reward: float) -> float:
         """Feed the chosen chunk's reward; returns lambda for the next chunk."""
         if self.base is None:
             self.base = reward
-        lam_max = self.lambda_max * self.boost
+        lam_max = self.lambda_max * self.scale * self.boost
         self.current = (adaptive_lambda(reward, self.base, lam_max, self.base_floor)
                         if self.adaptive else 0.5 * lam_max)
         return self.current

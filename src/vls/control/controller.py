@@ -44,6 +44,9 @@ from vls.training.runner import PolicyRunner
 @dataclass(frozen=True)
 class ControllerConfig:
     lambda_max: float = 20.0  # the first chunk of a stage uses lambda_max / 2 (unit-RMS gradients)
+    # lambda_max's multiple in a stage that ends with no gripper event (a lift, carry, pull or
+    # turn: the hand moves what it holds); grasps and releases keep lambda_max. 1: one ceiling
+    move_gain: float = 1.0
     adaptive: bool = True  # False: lambda fixed at lambda_max / 2 (vls-no-adaptive)
     schmitt: bool = True  # False: memoryless thresholds (vls-no-schmitt)
     retry_gain: float = 1.5  # a "retry" multiplies lambda_max by this ...
@@ -75,8 +78,8 @@ class ControllerConfig:
     reward_steps: int | None = None
 
     def __post_init__(self) -> None:
-        for k in ("lambda_max", "retry_gain", "max_boost", "grasp_distance", "drop_distance",
-                  "base_floor", "hold_gap", "follow_m"):
+        for k in ("lambda_max", "move_gain", "retry_gain", "max_boost", "grasp_distance",
+                  "drop_distance", "base_floor", "hold_gap", "follow_m"):
             v = getattr(self, k)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
@@ -128,10 +131,16 @@ class VLSController(PolicyRunner):
         self.closes_judged = 0  # closes held grasp_settle steps and judged (grasp or not)
         self.strength = AdaptiveStrength(self.config.lambda_max, self.config.adaptive,
                                          self.config.base_floor)
+        self.strength.new_stage(self._stage_scale())
         self.trigger = self._trigger()
         self.trace: list[dict] = []
         self.decisions: list[dict] = []
         self.failures: list[str] = []
+
+    def _stage_scale(self) -> float:
+        """The current stage's multiple of lambda_max (`ControllerConfig.move_gain`)."""
+        moves = self.program.stages[self.stage].gripper is None
+        return self.config.move_gain if moves else 1.0
 
     def _trigger(self) -> SchmittTrigger | ThresholdTrigger:
         st = self.program.stages[self.stage]
@@ -276,7 +285,7 @@ class VLSController(PolicyRunner):
             if nxt is None or not 0 <= nxt < len(self.program.stages):
                 return  # a manager's out-of-range answer is ignored (logged above)
             self.stage = nxt
-            self.strength.new_stage()
+            self.strength.new_stage(self._stage_scale())
             self.trigger = self._trigger()
 
     def summary(self) -> dict[str, Any]:

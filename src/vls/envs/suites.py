@@ -34,6 +34,9 @@ class Suite:
     hold_gap: float | None = None
     # the guidance strength's ceiling (ControllerConfig.lambda_max; None: the default, 20)
     lambda_max: float | None = None
+    # its multiple in the stages that move what the hand holds (ControllerConfig.move_gain;
+    # None: 1, one ceiling for every stage)
+    move_gain: float | None = None
     # the floor of R_base in the adaptive schedule (ControllerConfig.base_floor; None: 0.15)
     base_floor: float | None = None
     # chunks without a new best before a stage is retried with stronger guidance

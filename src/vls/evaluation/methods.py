@@ -76,7 +76,7 @@ def for_suite(method: Method, suite_name: str) -> Method:
 
     suite = get_suite(suite_name)
     fields = ("finger_gap", "grasp_distance", "drop_distance", "hold_gap", "lambda_max",
-              "reward_steps", "base_floor", "patience")
+              "move_gain", "reward_steps", "base_floor", "patience")
     changes = {k: getattr(suite, k) for k in fields if getattr(suite, k) is not None}
     if changes:
         method = replace(method, controller=replace(method.controller, **changes))
