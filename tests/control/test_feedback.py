@@ -65,7 +65,7 @@ def test_a_stage_s_scale_multiplies_its_ceiling():
     for r in (0.2, 0.4, 0.1):
         assert s.update(r) == pytest.approx(1.5 * plain.update(r))
     s.strengthen(10.0, cap=4.0)
-    assert s.current <= 0.5 * 8.0 * 1.5 * 4.0
+    assert s.current == 0.5 * 8.0 * 1.5 * 4.0  # capped at the stage's own ceiling, not 8's
     s.new_stage()
     assert s.current == 4.0 and s.update(0.3) == pytest.approx(AdaptiveStrength(8.0).update(0.3))
     with pytest.raises(ValueError, match="scale"):
