@@ -219,6 +219,57 @@ def test_finger_signal_grasps_and_drops(ckpt):
             replace(cfg, **{field: float("nan")})
 
 
+class _TwoPoints(_Points):
+    """The grasped cube's centre and, nearer the hand, a point on what it stands beside."""
+
+    def __init__(self):
+        self.xyz = torch.tensor([[0.0, 0.6, 0.02], [0.0, 0.64, 0.03]])
+
+    def table(self):
+        from vls.rewards.program import Keypoint
+
+        return [Keypoint(0, "red cube", (0.0, 0.6, 0.02)),
+                Keypoint(1, "stove point 1", (0.0, 0.64, 0.03))]
+
+
+def test_a_close_grasps_the_stage_s_own_keypoint_not_the_nearest_of_all(ckpt):
+    """The hand shuts on the cube's side, 3 cm from a point of the stove beside it and 5 cm
+    from the cube's centre, which the grasp stage reads: the cube is held, and it rising
+    with the hand away from the stove is no drop (the nearest of all held the stove, and
+    the drop restarted the grasp: LIBERO spatial dev seed 1020)."""
+    env = TabletopEnv("lift-red")
+    env.reset(seed=4)
+    pts = _TwoPoints()
+    program = compile_instruction("lift the red cube", pts.table())
+    assert program.stages[0].keypoints_read() == {0}
+    cfg = ControllerConfig(finger_gap=(0, 1), grasp_distance=0.09)
+    c = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt), cfg)
+    c.begin(program, pts)
+    hand = torch.tensor([0.0, 0.65, 0.04])
+    assert torch.linalg.vector_norm(pts.xyz - hand, dim=1).argmin() == 1
+    c.state = np.zeros(ckpt.config.obs_dim, np.float32)
+    c.state[:2] = (0.011, -0.011)  # the fingers stopped apart: holding
+    close = np.array([0, 0, 0, 1.0])
+    c.executed = [np.array([0, 0, 0, -1.0])] + [close] * cfg.grasp_settle
+    assert c._execution_events(pts.positions(), hand) == [Event.CLOSED] and c.held == 0
+    c._apply(Event.CLOSED, 0.5)
+    up = torch.tensor([0.0, 0.0, 0.06])
+    for _ in range(2):  # the cube rises with the hand; the stove stays
+        pts.xyz[0] += up
+        hand = hand + up
+        c.executed = [close]
+        assert c._execution_events(pts.positions(), hand) == [] and c.held == 0
+    # a stage that reads nothing near the hand: the nearest of all, as before
+    far = _TwoPoints()
+    far.xyz[0] = torch.tensor([0.5, 0.0, 0.02])
+    other = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt), cfg)
+    other.begin(program, far)
+    other.state = c.state.copy()
+    other.executed = [np.array([0, 0, 0, -1.0])] + [close] * cfg.grasp_settle
+    hand = torch.tensor([0.0, 0.65, 0.04])
+    assert other._execution_events(far.positions(), hand) == [Event.CLOSED] and other.held == 1
+
+
 def test_libero_methods_read_the_fingers():
     pytest.importorskip("libero.libero")
     from vls.evaluation.methods import for_suite, get_method

@@ -84,3 +84,18 @@ def test_a_stage_reward_can_score_only_the_executed_actions():
     assert program.stage_reward(0, space, torch.zeros(3), steps=8)(chunk) == whole
     with pytest.raises(ValueError, match="steps"):
         program.stage_reward(0, space, torch.zeros(3), steps=0)
+
+
+def test_a_stage_says_which_keypoints_its_reward_reads():
+    from vls.rewards.program import Stage, keypoints_read
+
+    src = ("def reward(traj, kp, grip):\n"
+           "    return soft_and(reach(traj, kp[3]), over(traj, kp[12] + kp[3], radius=0.02))\n")
+    assert Stage("grasp", src).keypoints_read() == {3, 12}
+    # the parameter's own name; computed and negative indices are not read "by id"
+    assert keypoints_read("def reward(t, pts):\n    return reach(t, pts[1]) + pts[-1][0]\n"
+                          ) == {1}
+    assert keypoints_read("def reward(traj, kp):\n    i = 2\n    return reach(traj, kp[i])\n"
+                          ) == frozenset()
+    assert keypoints_read("def reward(traj, kp:\n") == frozenset()  # does not parse
+    assert keypoints_read("x = 1\n") == frozenset()

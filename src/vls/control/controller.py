@@ -3,7 +3,7 @@ stage's reward, then adapt the strength and switch stages from the feedback.
 
 Per chunk t (the policy's receding horizon: `n_action_steps` of each chunk are executed):
   1. events from the actions just executed: the gripper closed for `grasp_settle` steps next to
-     a keypoint (CLOSED, and that keypoint is now "held"), releasing it (OPENED), the held
+     a keypoint, the stage's own where one is near (CLOSED, and that keypoint is now "held"), releasing it (OPENED), the held
      keypoint leaving the hand (DROPPED); each goes to the stage manager.
   2. keypoints now (tracking), the stage's reward `R_s(chunk)` decoded from the hand's position.
   3. `steer(policy, condition, R_s, steering, lambda_t)` -> B particles -> the chosen chunk, its
@@ -62,7 +62,7 @@ class ControllerConfig:
     # indices 7, 8, metres): `finger_gap` = the two indices whose difference is the opening.
     # A close held `grasp_settle` steps with the fingers stopped more than `hold_gap` apart is
     # a grasp (an empty hand shuts to ~2 mm; a bowl's rim holds them ~2 cm apart), of the
-    # nearest keypoint if one is within `grasp_distance`; the fingers then shutting while
+    # keypoint within `grasp_distance` (`_grasp_target`); the fingers then shutting while
     # still closed is a drop. None: the hand-keypoint distance alone decides (the suites
     # without finger joints in their state).
     finger_gap: tuple[int, int] | None = None
@@ -232,9 +232,8 @@ class VLSController(PolicyRunner):
         if self.close_pending and self.closed_steps >= self.config.grasp_settle:
             self.close_pending = False
             self.closes_judged += 1
-            near = int(dist.argmin()) if len(dist) else None
-            if near is not None and float(dist[near]) <= self.config.grasp_distance \
-                    and holding is not False:
+            near = self._grasp_target(dist)
+            if near is not None and holding is not False:
                 self.held = near
                 events.append(Event.CLOSED)
         if self.held is not None and (float(dist[self.held]) > self.config.drop_distance
@@ -244,6 +243,19 @@ class VLSController(PolicyRunner):
             events.append(Event.DROPPED)
         self._last_seen = (kp.clone(), hand.clone())
         return events
+
+    def _grasp_target(self, dist: Tensor) -> int | None:
+        """The keypoint a settled close grasps: the nearest of those the stage's reward reads,
+        if one is within `grasp_distance`, else the nearest of all; None: none that near.
+        Nearest of all alone held the stove's rim point beside the bowl the hand held by its
+        rim, and saw the bowl dropped as it rose (LIBERO spatial dev seed 1020)."""
+        reads = [i for i in self.program.stages[self.stage].keypoints_read() if i < len(dist)]
+        for pool in (reads, range(len(dist))):
+            if len(pool):
+                i = min(pool, key=lambda j: float(dist[j]))
+                if float(dist[i]) <= self.config.grasp_distance:
+                    return int(i)
+        return None
 
     def _follows(self, kp: Tensor, hand: Tensor) -> bool:
         """Whether the held keypoint moved with the hand since the last chunk (the hand having

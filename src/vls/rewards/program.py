@@ -20,6 +20,8 @@ null).
 
 from __future__ import annotations
 
+import ast
+import functools
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -50,6 +52,30 @@ class Stage:
     advance: float = 0.8
     reinforce: float = 0.6
     gripper: str | None = None
+
+    def keypoints_read(self) -> frozenset[int]:
+        """The keypoint ids this stage's reward reads by a constant index (`kp[3]`)."""
+        return keypoints_read(self.source)
+
+
+@functools.lru_cache(maxsize=512)
+def keypoints_read(source: str) -> frozenset[int]:
+    """The ids a reward source reads as `kp[i]`, i a non-negative integer constant, `kp` being
+    its function's second parameter; none where the source does not parse (the sandbox
+    reports that) or indexes by anything else."""
+    try:
+        tree = ast.parse(source)
+    except (SyntaxError, ValueError):
+        return frozenset()
+    fns = [n for n in tree.body if isinstance(n, ast.FunctionDef)]
+    if not fns or len(fns[0].args.args) < 2:
+        return frozenset()
+    name = fns[0].args.args[1].arg
+    return frozenset(
+        n.slice.value for n in ast.walk(fns[0])
+        if isinstance(n, ast.Subscript) and isinstance(n.value, ast.Name) and n.value.id == name
+        and isinstance(n.slice, ast.Constant) and type(n.slice.value) is int
+        and n.slice.value >= 0)
 
 
 @dataclass
