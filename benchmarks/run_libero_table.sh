@@ -3,7 +3,7 @@
 # libero-spatial) under `position` (or OOD=task), test seeds 2000-2019, grounded keypoints, the
 # suite's bundled policy (POLICY, default <suite>-diffusion).
 # base, no-prior and vls in passes of 2, 5, 10, 20 episodes per task; the baselines (itps,
-# dynaguide: BASELINES=) in passes up to 10, so a run stopped anywhere is balanced across tasks;
+# dynaguide: BASELINES=, empty for none) in passes up to 10, so a run stopped anywhere is balanced across tasks;
 # every pass resumes the folder (nothing done is repeated). PASSES= picks the passes (default
 # "2 5 10 20"; "2 5 10" stops at 10 per task, to balance two perturbations first).
 #   git worktree add ../bench-<commit> <commit>      # the code the table's records say
@@ -18,7 +18,7 @@ OOD=${OOD:-position}
 SUITE=${SUITE:-libero-spatial}
 POLICY=${POLICY:-$SUITE-diffusion}
 METHODS=${METHODS:-base,no-prior,vls}
-BASELINES=${BASELINES:-itps,dynaguide}
+BASELINES=${BASELINES-itps,dynaguide}  # BASELINES= (empty): none
 export OMP_NUM_THREADS=1 PYTHONPATH="$CODE/src"
 mkdir -p "$(dirname "$OUT")"
 for n in ${PASSES:-2 5 10 20}; do
