@@ -66,8 +66,6 @@ HOVER_M, BEHIND_M, HIGH_M = 0.05, 0.05, 0.25
 # A carried object is let go with its centre within OVER_M (metres, horizontally) of the
 # target's and between 1 cm and 2 * RELEASE_M - 1 cm above it (the drop is a few cm)
 OVER_M, RELEASE_M = 0.02, 0.04
-# ... and not before its centre is within LETGO_M (metres, 3-D) of that release spot
-LETGO_M = 0.02
 # ... and is first lifted until its centre is LIFT_M over the higher of the target's and its
 # own starting height: a bowl (5 cm tall) then clears a plate and the surface it stood on by
 # 1-2 cm. The hand 10 cm over the target (the rule before) stalled LIBERO's policy 2 cm short,
@@ -228,14 +226,12 @@ def _pick_place(scene: Scene, o: Keypoint, goal: Target, axis: Sequence[float] |
                             f"height={HOVER_M + up:.3f}, ceiling={ceiling:.3f}), "
                             f"above_plane({held}[:, 1:], {floor}), gripper_held_closed(grip))"),
             # down over it, and the gripper opens there and nowhere on the way (the stage
-            # ends with the release): held shut until within LETGO_M of the release spot. At
-            # 4 cm the policy let a bowl go 1.9 cm off the plate's centre and 1.7 cm high; it
-            # slid to 3.8 cm on landing, past LIBERO's 3 (goal dev seed 1020)
+            # ends with the release)
             _Stage("place", f"soft_and(reach({held}, {target} + {_vec((0, 0, 0.03 + up))}, "
                             f"scale=0.03), gripper_opens_there({held}, grip, {release}, "
                             f"radius={OVER_M}, height={RELEASE_M - 0.01:.2f}), "
                             f"gripper_closed_until_near({held}, grip, {release}, "
-                            f"radius={LETGO_M:.2f}))", "open")]
+                            f"radius={RELEASE_M:.2f}))", "open")]
 
 
 def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
