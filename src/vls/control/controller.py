@@ -3,8 +3,9 @@ stage's reward, then adapt the strength and switch stages from the feedback.
 
 Per chunk t (the policy's receding horizon: `n_action_steps` of each chunk are executed):
   1. events from the actions just executed: the gripper closed for `grasp_settle` steps next to
-     a keypoint, the stage's own where one is near (CLOSED, and that keypoint is now "held"), releasing it (OPENED), the held
-     keypoint leaving the hand (DROPPED); each goes to the stage manager.
+     a keypoint, the stage's own where one is near (CLOSED, and that keypoint is now "held"),
+     releasing it (OPENED), the held keypoint leaving the hand (DROPPED); each goes to the
+     stage manager.
   2. keypoints now (tracking), the stage's reward `R_s(chunk)` decoded from the hand's position.
   3. `steer(policy, condition, R_s, steering, lambda_t)` -> B particles -> the chosen chunk, its
      reward R_t (the final denoising step's, as in the paper).
