@@ -3,9 +3,10 @@
 # libero-spatial) under `position` (or OOD=task), test seeds 2000-2019, grounded keypoints, the
 # suite's bundled policy (POLICY, default <suite>-diffusion).
 # base, no-prior and vls in passes of 2, 5, 10, 20 episodes per task; the baselines (itps,
-# dynaguide: BASELINES=, empty for none) in passes up to 10, so a run stopped anywhere is balanced across tasks;
-# every pass resumes the folder (nothing done is repeated). PASSES= picks the passes (default
-# "2 5 10 20"; "2 5 10" stops at 10 per task, to balance two perturbations first).
+# dynaguide: BASELINES=, empty for none) in passes up to 10, so a run stopped anywhere is
+# balanced across tasks; every pass resumes the folder (nothing done is repeated). PASSES=
+# picks the passes (default "2 5 10 20"; "2 5 10" stops at 10 per task, to balance two
+# perturbations first).
 #   git worktree add ../bench-<commit> <commit>      # the code the table's records say
 #   CODE=../bench-<commit> OUT=runs/tables/libero-spatial-position bash benchmarks/run_libero_table.sh
 # To resume committed rows, copy their folder (benchmarks/results_libero/test-<commit>/...) to
