@@ -152,10 +152,15 @@ def test_a_pick_and_place_lifts_carries_over_the_target_at_any_height_and_releas
     assert held_score(place, 2, path_to(above(bowl, 0.10), start=above(red))) < 0.5
     assert held_score(place, 2, path_to(above(plate, 0.08), start=above(red)), grip=-1.0) < 0.5
     down = path_to(above(plate, 0.03), start=above(plate, 0.15))  # 16 actions, 7.5 mm each
-    there = torch.tensor([[1.0] * 10 + [-1.0] * 6])  # held shut until 4 cm over, then let go
+    there = torch.tensor([[1.0] * 14 + [-1.0] * 2])  # held shut until 4.5 cm over, then let go
     assert held_score(place, 3, down, grip=there) > held_score(place, 3, down, grip=1.0) + 0.1
     # let go 15 cm up, on the way down (the policy did, on LIBERO dev seed 1022)
     assert held_score(place, 3, down, grip=there) > held_score(place, 3, down, grip=-1.0) + 0.1
+    # let go from 6-7.5 cm up, where LIBERO's goal policy opened over the plate and the bowl
+    # bounced off it (dev seed 1020): worse than at the release spot (the window from 1 to 7 cm
+    # before scored it 0.99 against 0.89)
+    early = torch.tensor([[1.0] * 10 + [-1.0] * 6])
+    assert held_score(place, 3, down, grip=there) > held_score(place, 3, down, grip=early) + 0.005
 
 
 def test_the_lift_clears_where_the_object_starts_when_that_is_above_the_target():

@@ -64,8 +64,13 @@ RIM_OPEN_M = 0.005
 # lever whose hinge is above its tip; its arm is about 20 cm long in the views) HIGH_M above it
 HOVER_M, BEHIND_M, HIGH_M = 0.05, 0.05, 0.25
 # A carried object is let go with its centre within OVER_M (metres, horizontally) of the
-# target's and between 1 cm and 2 * RELEASE_M - 1 cm above it (the drop is a few cm)
-OVER_M, RELEASE_M = 0.02, 0.04
+# target's and within RELEASE_TOL_M of RELEASE_M above it, and is held shut until it is within
+# OVER_M of that point (the drop is a centimetre or so). With a window from 1 to 7 cm over the
+# plate's keypoint, the goal policy's own release (it opens over a target, as its
+# demonstrations did) was rewarded from 5-6 cm up in the decoded path, which overestimated the
+# descent: the bowl fell 5 cm, bounced from 1.9 to 3.8 cm off the plate's centre and missed
+# LIBERO's 3 cm (goal dev seed 1020; at rest its centre lay 3.4 cm over the plate's keypoint)
+OVER_M, RELEASE_M, RELEASE_TOL_M = 0.02, 0.04, 0.01
 # ... and is first lifted until its centre is LIFT_M over the higher of the target's and its
 # own starting height: a bowl (5 cm tall) then clears a plate and the surface it stood on by
 # 1-2 cm. The hand 10 cm over the target (the rule before) stalled LIBERO's policy 2 cm short,
@@ -229,9 +234,9 @@ def _pick_place(scene: Scene, o: Keypoint, goal: Target, axis: Sequence[float] |
             # ends with the release)
             _Stage("place", f"soft_and(reach({held}, {target} + {_vec((0, 0, 0.03 + up))}, "
                             f"scale=0.03), gripper_opens_there({held}, grip, {release}, "
-                            f"radius={OVER_M}, height={RELEASE_M - 0.01:.2f}), "
+                            f"radius={OVER_M}, height={RELEASE_TOL_M}), "
                             f"gripper_closed_until_near({held}, grip, {release}, "
-                            f"radius={RELEASE_M:.2f}))", "open")]
+                            f"radius={OVER_M}))", "open")]
 
 
 def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
