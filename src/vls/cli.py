@@ -28,8 +28,10 @@ def _bench_envs(args: argparse.Namespace) -> int:
 
     suites = ("tabletop", "metaworld") if args.suite == "all" else (args.suite,)
     tasks = args.tasks.split(",") if args.tasks else None
+    oods = args.ood.split(",") if args.ood else None
     try:
-        results = bench_envs.run(episodes=args.episodes, suites=suites, tasks=tasks,
+        results = bench_envs.run(episodes=args.episodes, suites=suites, tasks=tasks, oods=oods,
+                                 seed=args.seed, measure_speed=not args.no_speed,
                                  progress=not args.json and sys.stderr.isatty())
     except (KeyError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -239,6 +241,11 @@ def build_parser() -> argparse.ArgumentParser:
     envs.add_argument("--suite", choices=("all", *SUITES), default="all",
                       help="all = tabletop and metaworld; LIBERO suites by name")
     envs.add_argument("--tasks", help="comma-separated task names of that suite (default all)")
+    envs.add_argument("--ood", help="comma-separated perturbations (default all of the suite's)")
+    envs.add_argument("--seed", type=_non_negative, default=0,
+                      help="first seed of each cell (default 0)")
+    envs.add_argument("--no-speed", action="store_true",
+                      help="expert success only: skip the steps/s and render timings")
     envs.add_argument("--json", action="store_true")
     envs.set_defaults(func=_bench_envs)
 

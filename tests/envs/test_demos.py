@@ -183,3 +183,55 @@ def test_bench_envs_closes_every_env_it_makes(monkeypatch):
     assert bench_envs.success("fake", episodes=2) == {"a": {"none": 2, "position": 2},
                                                        "b": {"none": 2, "position": 2}}
     assert len(made) == 4 and all(e.closed for e in made)
+
+
+def test_bench_envs_counts_the_asked_seeds_and_perturbations_and_names_the_failed_seeds(
+        monkeypatch):
+    from types import SimpleNamespace
+
+    from vls.evaluation import bench_envs
+
+    made = []
+
+    class Env:  # the expert succeeds on even seeds only, on every perturbation
+        max_steps = 3
+
+        def __init__(self, task, ood):
+            made.append((task, ood))
+
+        def reset(self, seed):
+            self.seed = seed
+            return None, {}
+
+        def expert(self, seed):
+            return SimpleNamespace(get_action=lambda obs: None)
+
+        def step(self, action):
+            return None, 0.0, self.seed % 2 == 0, False, {}
+
+        def close(self):
+            pass
+
+    suite = SimpleNamespace(tasks={"a": None}, ood_kinds=("none", "position", "task"),
+                            make_env=Env)
+    monkeypatch.setattr(bench_envs, "get_suite", lambda name: suite)
+    failed: dict = {}
+    table = bench_envs.success("fake", episodes=3, oods=["none", "task"], seed=5, failed=failed)
+    assert table == {"a": {"none": 1, "task": 1}}  # seeds 5, 6, 7: only 6 succeeds
+    assert failed == {"a": {"none": [5, 7], "task": [5, 7]}}
+    assert made == [("a", "none"), ("a", "task")]  # position was not asked for
+    with pytest.raises(ValueError, match=r"unknown perturbation.*juggle"):
+        bench_envs.run(episodes=1, suites=("fake",), oods=["juggle"], measure_speed=False)
+    out = bench_envs.run(episodes=2, suites=("fake",), oods=["position"], seed=0,
+                         measure_speed=False)
+    assert out["speed"] == {} and out["success"] == {"fake": {"a": {"position": 1}}}
+    assert out["failed"] == {"fake": {"a": {"position": [1]}}} and out["seed"] == 0
+
+
+def test_bench_envs_cli_refuses_an_unknown_perturbation(capsys):
+    from vls.cli import main
+
+    rc = main(["bench", "envs", "--suite", "metaworld", "--ood", "none,sideways", "--no-speed",
+               "--episodes", "1", "--json"])
+    assert rc == 2
+    assert "unknown perturbation(s) sideways for metaworld" in capsys.readouterr().err
