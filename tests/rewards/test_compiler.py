@@ -506,3 +506,38 @@ def test_the_compiler_knows_no_word_only_the_held_out_phrasings_use():
     known = {w for t in literals for w in re.findall(r"[a-z_]+", t.lower())}
     assert {"yank", "hoist", "pane", "nudge"} <= held_out_only  # the check sees them
     assert held_out_only & known <= GENERIC, sorted(held_out_only & known - GENERIC)
+
+
+# Meta-World's drawer as grounding sees it (dev seed 1000's table, rounded): the handle's centre,
+# its surface points (the front bar 3.4 cm before the centre), the drawer's face at y 0.80
+MW_DRAWER = [
+    Keypoint(0, "drawer body", (0.364, 0.802, 0.091)),
+    Keypoint(1, "drawer body point 1", (0.267, 0.800, 0.060)),
+    Keypoint(2, "drawer body point 2", (0.370, 0.801, 0.149)),
+    Keypoint(3, "drawer handle", (0.363, 0.766, 0.093)),
+    Keypoint(4, "drawer handle point 1", (0.319, 0.752, 0.096)),
+    Keypoint(5, "drawer handle point 2", (0.347, 0.732, 0.091)),
+    Keypoint(6, "drawer handle point 3", (0.419, 0.779, 0.096)),
+]
+
+
+def test_a_hooked_handle_is_reached_at_its_front_bar_along_the_pull_where_the_suite_says_so():
+    handle = MW_DRAWER[3].xyz
+    bar = (handle[0], 0.732, handle[2])  # the front-most grounded point along the pull (-y)
+    from_front = torch.cat([path_to((bar[0], bar[1] - 0.10, bar[2]), n=9),
+                            path_to(bar, start=(bar[0], bar[1] - 0.10, bar[2]), n=9)[:, 1:]], 1)
+    from_side = path_to(bar, start=(bar[0] + 0.25, bar[1] + 0.01, bar[2]))  # along the face
+    to_centre = torch.cat([path_to((handle[0], 0.66, handle[2]), n=9),
+                           path_to(handle, start=(handle[0], 0.66, handle[2]), n=9)[:, 1:]], 1)
+    hooked = compile_instruction("open the drawer", MW_DRAWER, hook_front=True)
+    assert score(hooked, 0, from_front) > 0.8
+    assert score(hooked, 0, from_front) > score(hooked, 0, from_side) + 0.2
+    assert score(hooked, 0, from_front) > score(hooked, 0, to_centre) + 0.2
+    # without it (the tabletop's handle, hooked behind its centre): the grounded centre
+    plain = compile_instruction("open the drawer", MW_DRAWER)
+    assert score(plain, 0, to_centre) > score(plain, 0, from_front) + 0.2
+    # the suites' frames: Meta-World hooks at the front bar, the tabletop and LIBERO do not
+    from vls.envs.suites import get_suite
+
+    assert get_suite("metaworld").compiler_frame()["hook_front"] is True
+    assert get_suite("tabletop").compiler_frame()["hook_front"] is False

@@ -61,11 +61,15 @@ class Suite:
     # the robot opens a drawer by closing its fingers round the handle (the compiler's
     # grasp_handles); False: by hooking it with the fingers open
     grasp_handles: bool = False
+    # ... and hooks a drawer's handle at its front bar, the farthest grounded point along the
+    # pull, coming along the pull (the compiler's hook_front); False: at the handle's grounded
+    # centre (the tabletop's handle, hooked from behind its centre)
+    hook_front: bool = False
 
     def compiler_frame(self) -> dict[str, Any]:
         """The suite's keyword arguments for `compile_instruction`: its robot and its frame."""
         return {"closing_axis": self.closing_axis, "front": self.front, "ahead": self.ahead,
-                "grasp_handles": self.grasp_handles}
+                "grasp_handles": self.grasp_handles, "hook_front": self.hook_front}
 
 
 def get_suite(name: str) -> Suite:
@@ -85,7 +89,7 @@ def get_suite(name: str) -> Suite:
         # high, the floor where the tcp stops when pressed down (3.3 cm, measured)
         return Suite(name, TASKS, OOD_KINDS, MetaWorldEnv, eef_gain=0.72,
                      workspace=((-0.5, 0.4, 0.033), (0.5, 1.0, 0.455)),
-                     tcp_offset=(0.0, 0.0, -0.045))
+                     tcp_offset=(0.0, 0.0, -0.045), hook_front=True)
     if name.startswith("libero-") and name in SUITES:
         from functools import partial
 

@@ -240,7 +240,8 @@ def _pick_place(scene: Scene, o: Keypoint, goal: Target, axis: Sequence[float] |
 
 
 def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
-          grasp_handles: bool = False, then: bool = False) -> list[_Stage]:
+          grasp_handles: bool = False, then: bool = False, hook_front: bool = False
+          ) -> list[_Stage]:
     """The stages for `text`; `then`: another task follows it (a drawer opened for something
     to go in is opened that far, not to its stop)."""
     t = " ".join(text.lower().replace(",", " ").split())
@@ -253,8 +254,8 @@ def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
         level = re.search(r"\b(top|middle|bottom)\b", m["first"])
         drawer = f"the {level.group(1)} drawer" if level else "the drawer"
         second = re.sub(r"\s+(?:inside|in it|into it)$", f" in {drawer}", second)
-        return (_plan(m["first"], scene, axis, grasp_handles, then=True)
-                + _plan(second, scene, axis, grasp_handles))
+        return (_plan(m["first"], scene, axis, grasp_handles, then=True, hook_front=hook_front)
+                + _plan(second, scene, axis, grasp_handles, hook_front=hook_front))
     level = re.search(r"\b(top|middle|bottom)\b", t)
     if re.search(r"\bdrawer\b", t) and not re.search(r"\b(?:put|place|drop|stack)\b", t):
         which = f"{level.group(1)} " if level else ""  # a cabinet's level: "the top layer"
@@ -389,7 +390,17 @@ def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
             return [_grasp(at, along=pull),
                     _Stage("open", f"soft_and(reach(traj, {_vec(end)}, scale=0.04), "
                                    "gripper_held_closed(grip))")]
-        return [_Stage("reach handle", f"reach(traj, {kp.format(handle.id)}, scale=0.04)"),
+        reach = f"reach(traj, {kp.format(handle.id)}, scale=0.04)"
+        if hook_front:
+            # hooked at its front bar, its farthest grounded point along the pull, arriving
+            # along the pull: the centre of what the cameras see of Meta-World's handle (a bar
+            # on two posts) lies 3.4 cm behind the bar, and reached for there the straight way
+            # the hand met the drawer's side or the bar's end and stood (0 / 4 dev seeds; the
+            # oracle's keypoint, where the expert hooks it, is the bar)
+            front = scene.reach_along(handle, pull) or 0.0
+            at = f"({kp.format(handle.id)} + {_vec([front * v for v in pull])})"
+            reach = f"approach_along(traj, {at}, {_vec(pull)}, scale=0.04)"
+        return [_Stage("reach handle", reach),
                 _Stage("open" if sign > 0 else "close",
                        f"move_along(traj, {_vec(tuple(sign * v for v in pull))}, 0.15)")]
 
@@ -446,14 +457,17 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
                         closing_axis: Sequence[float] | None = None,
                         front: Sequence[float] | None = None,
                         ahead: Sequence[float] | None = None,
-                        grasp_handles: bool = False) -> RewardProgram:
+                        grasp_handles: bool = False, hook_front: bool = False
+                        ) -> RewardProgram:
     """A validated RewardProgram for the instruction over these keypoints. `closing_axis`:
     the robot's fingers' closing direction in the world's xy plane (its own kinematics, as
     `Suite.closing_axis` gives it), for grasps by a rim; None: a rim anywhere round.
     `front`, `ahead`: the scene's frame (`directions`; `Suite.front`, `Suite.ahead`), two
     numbers each in the world's xy plane; None: Meta-World's. `grasp_handles`: the robot
     opens a drawer by closing its fingers round the handle and pulling (`Suite.grasp_handles`);
-    False: it hooks the handle with the fingers open, as Meta-World's arm does."""
+    False: it hooks the handle with the fingers open, as Meta-World's arm does, at its
+    grounded centre, or, with `hook_front` (`Suite.hook_front`), at its front bar, arriving
+    along the pull."""
     if not isinstance(instruction, str) or not instruction.strip():
         raise CompileError("the instruction is empty")
     if not keypoints:
@@ -462,7 +476,7 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
         unit(closing_axis, "closing_axis")  # raises a CompileError that names it
     scene = Scene(keypoints, FRONT if front is None else front,
                    AHEAD if ahead is None else ahead)
-    stages = _plan(instruction, scene, closing_axis, grasp_handles)
+    stages = _plan(instruction, scene, closing_axis, grasp_handles, hook_front=hook_front)
     data = {"task": instruction.strip(),
             "keypoints": [{"id": k.id, "label": k.label, "xyz": list(k.xyz)} for k in keypoints],
             "stages": [{"name": s.name, "advance": advance, "reinforce": reinforce,
