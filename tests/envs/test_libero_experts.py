@@ -80,3 +80,17 @@ def test_without_a_drawer_the_way_down_must_have_room_for_the_arms_sway():
     panel = ((0.0, 0.175, 1.005), (0.1, 0.125, 0.01))
     room, _ = expert({"panel": panel})._room_above(grasp, closing, "bowl")
     assert room == pytest.approx(-0.005, abs=1e-6)
+
+
+def test_the_way_down_to_a_grasp_goes_high_first_past_a_tall_neighbour_and_only_then():
+    # the hand 30 cm over the table 30 cm from the bowl, coming to 10 cm over its top (1.05 m);
+    # a bottle 4 cm beside the straight way, its top at 1.08 m: the way is blocked
+    hand, above = np.array([-0.3, 0.0, 1.2]), np.array([0.0, 0.0, 1.05])
+    bottle = ((-0.12, 0.065, 0.99), (0.025, 0.025, 0.09))
+    assert expert({"bottle": bottle})._way_blocked("bowl", hand, above)
+    # a short box there (top 0.95 m, under the way's end), or the bottle 12 cm aside: it is not
+    short = ((-0.12, 0.065, 0.93), (0.025, 0.025, 0.02))
+    aside = ((-0.12, 0.145, 0.99), (0.025, 0.025, 0.09))
+    assert not expert({"box": short})._way_blocked("bowl", hand, above)
+    assert not expert({"bottle": aside})._way_blocked("bowl", hand, above)
+    assert not expert({})._way_blocked("bowl", hand, above)

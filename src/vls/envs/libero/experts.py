@@ -32,6 +32,10 @@ FINGER_DOWN_M = 0.012  # the fingertips reach this far below the grip site
 # after a drawer skill, a rim grasp may come down this far (metres) beside its point, across the
 # closing direction, and slide in: the open fingers (8 cm) keep a 5 cm rim between them
 RIM_SLIDES = (0.0, 0.02, -0.02, 0.04, -0.04)
+# the way down to over a grasp goes at the hand's height first where the straight way passes
+# within WAY_M (metres) of something whose top stands less than WAY_CLEAR_M under the line's
+# end (a swapped orange juice bottle beside the chocolate pudding, knocked into the grasp)
+WAY_M, WAY_CLEAR_M = 0.05, 0.03
 
 
 def _axis_angle(r: np.ndarray) -> np.ndarray:
@@ -432,7 +436,7 @@ class Expert:
         self.grip = OPEN
         down = grasp + [*off, 0.0]  # where the hand comes down: beside an overhang, if any
         above = down + [0, 0, 0.10]
-        if self.after_fixture:
+        if self.after_fixture or self._way_blocked(obj, s.hand(), above):
             yield from self.move(np.array([*above[:2], max(above[2], s.hand()[2])]), tol=0.02,
                                  budget=60)
         yield from self.move(above, tol=0.02, budget=60)
@@ -478,6 +482,13 @@ class Expert:
         yield from self.move(release, speed=0.5, budget=40)
         yield from self.hold(OPEN, 10)
         yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
+
+    def _way_blocked(self, obj: str, hand: np.ndarray, above: np.ndarray) -> bool:
+        """Whether the straight way from `hand` down to `above` (over the grasp of `obj`)
+        passes within WAY_M of something, lower than the hand, whose top stands less than
+        WAY_CLEAR_M under the way's end: then the hand goes at its own height first."""
+        return self._path_top(obj, hand[:2], above[:2], WAY_M, cap=hand[2]) \
+            > above[2] - WAY_CLEAR_M
 
     def _path_top(self, obj: str, start: np.ndarray, stop: np.ndarray, reach: float,
                   cap: float) -> float:
