@@ -20,11 +20,11 @@ def table(folder: Path) -> str:
         for task, by_ood in cells.items():
             kinds = kinds or list(by_ood)
             n = d["episodes"]
-            rows.append((task, by_ood, d["failed"][suite][task], d["seed"]))
+            rows.append((task, by_ood, d["failed"][suite][task]))
     if not rows:
         raise SystemExit(f"no expert-rate records in {folder}")
     out = [f"| task | {' | '.join(kinds)} |", "|---|" + "---|" * len(kinds)]
-    for task, by_ood, failed, _ in rows:
+    for task, by_ood, failed in rows:
         cells = []
         for k in kinds:
             cell = f"{by_ood[k]}/{n}"
