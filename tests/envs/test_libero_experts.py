@@ -94,3 +94,55 @@ def test_the_way_down_to_a_grasp_goes_high_first_past_a_tall_neighbour_and_only_
     assert not expert({"box": short})._way_blocked("bowl", hand, above)
     assert not expert({"bottle": aside})._way_blocked("bowl", hand, above)
     assert not expert({})._way_blocked("bowl", hand, above)
+
+
+def test_a_carry_leaves_its_support_at_the_supports_height_and_only_then_comes_down():
+    # the bowl (bottom 0.9 m) on a cabinet's top: a box under it, its top at 0.9 m, reaching
+    # 10 cm beyond the bowl on +x; a shelf (the plate's side) well away and lower
+    cabinet = ((0.05, 0.0, 0.85), (0.15, 0.1, 0.05))
+    ex = expert({"cabinet": cabinet})
+    assert ex._support("bowl") == ("cabinet",)
+    # carried to +x: the footprint (5.4 cm radius, 3 cm to spare) is off the box once its
+    # centre is past 0.2 + 0.084 m
+    off = ex._leave_support("bowl", ("cabinet",), np.array([0.5, 0.0]))
+    assert off[0] == pytest.approx(0.3, abs=0.011) and off[1] == pytest.approx(0.0)
+    # to -x the edge is nearer: 0.1 + 0.084
+    back = ex._leave_support("bowl", ("cabinet",), np.array([-0.5, 0.0]))
+    assert back[0] == pytest.approx(-0.2, abs=0.011)
+    # a place on the support itself never leaves it; a bowl on the floor has no support
+    assert ex._leave_support("bowl", ("cabinet",), np.array([0.05, 0.05])) is None
+    assert expert({"shelf": ((0.5, 0.5, 0.5), (0.1, 0.1, 0.1))})._support("bowl") == ()
+    # what the carry must clear leaving the support out: only the rest of the way
+    rack = ((0.4, 0.0, 0.9), (0.02, 0.1, 0.02))
+    ex = expert({"cabinet": cabinet, "rack": rack})
+    assert ex._path_top("bowl", np.zeros(2), np.array([0.6, 0.0]), 0.07, cap=1.3,
+                        skip=("cabinet",)) == pytest.approx(0.92)
+
+
+class _Plant:
+    """A grip site that moves 60 % of what an action asks (x 5 cm a unit) and is pushed back up
+    1 cm a step: an arm far out and high whose OSC leaves a steady error above its target."""
+
+    def __init__(self) -> None:
+        self.p = np.array([0.0, 0.0, 1.0])
+
+    def hand(self) -> np.ndarray:
+        return self.p.copy()
+
+    def hand_rot(self) -> np.ndarray:
+        return np.diag([1.0, -1.0, -1.0])
+
+    def apply(self, a: np.ndarray) -> None:
+        self.p = self.p + 0.6 * 0.05 * a[:3] + np.array([0.0, 0.0, 0.01])
+
+
+@pytest.mark.parametrize("integral", [False, True])
+def test_an_integral_move_closes_the_steady_error_a_capped_proportional_one_leaves(integral):
+    ex = Expert.__new__(Expert)
+    ex.scene, ex.yaw, ex.grip = _Plant(), 0.0, -1.0
+    ex.down = ex.scene.hand_rot()
+    target = np.array([0.0, 0.0, 0.95])
+    for a in ex.move(target, speed=0.5, tol=0.005, budget=50, integral=integral):
+        ex.scene.apply(a)
+    err = float(np.linalg.norm(ex.scene.hand() - target))
+    assert (err < 0.005) == integral

@@ -36,6 +36,9 @@ RIM_SLIDES = (0.0, 0.02, -0.02, 0.04, -0.04)
 # within WAY_M (metres) of something whose top stands less than WAY_CLEAR_M under the line's
 # end (a swapped orange juice bottle beside the chocolate pudding, knocked into the grasp)
 WAY_M, WAY_CLEAR_M = 0.05, 0.03
+# `Expert.move(integral=True)`: the error's running sum, this fraction of it a step, capped,
+# summed while the hand moves less than STALL_M (metres) a step
+KI, I_MAX, STALL_M = 0.1, 0.03, 0.002
 
 
 def _axis_angle(r: np.ndarray) -> np.ndarray:
@@ -190,12 +193,28 @@ class Expert:
         return a
 
     def move(self, target: Callable[[], np.ndarray] | np.ndarray, speed: float = 1.0,
-             tol: float = 0.008, budget: int = 80) -> Iterator[np.ndarray]:
+             tol: float = 0.008, budget: int = 80, integral: bool = False
+             ) -> Iterator[np.ndarray]:
+        """Steer the grip site to `target` until within `tol` metres or `budget` steps. With
+        `integral`, once the hand stalls (under STALL_M a step) short of the target, the
+        error's running sum (KI a step, at most I_MAX metres) is added past the speed cap:
+        OSC_POSE leaves a steady error of 2-4 cm where the arm
+        reaches far and high (a bowl on the wooden cabinet's top, 0.73 m from the base), which
+        a proportional command capped for a gentle descent never closes."""
+        acc, last = np.zeros(3), None
         for _ in range(budget):
             t = target() if callable(target) else target
-            if np.linalg.norm(t - self.scene.hand()) < tol:
+            here = self.scene.hand()
+            err = t - here
+            if np.linalg.norm(err) < tol:
                 return
-            yield self._action(t, speed)
+            a = self._action(t, speed)
+            if integral:
+                if last is not None and np.linalg.norm(here - last) < STALL_M:
+                    acc = np.clip(acc + KI * err, -I_MAX, I_MAX)
+                a[:3] = np.clip(a[:3] + acc / 0.05 * 1.5, -1.0, 1.0)
+            last = here
+            yield a
 
     def hold(self, grip: float, steps: int) -> Iterator[np.ndarray]:
         self.grip = grip
@@ -444,7 +463,7 @@ class Expert:
             yield from self.move(down, speed=0.5, tol=0.006, budget=50)
             yield from self.move(grasp, speed=0.3, tol=0.005, budget=40)
         else:
-            yield from self.move(grasp, speed=0.5, tol=0.005, budget=50)
+            yield from self.move(grasp, speed=0.5, tol=0.005, budget=50, integral=True)
         yield from self.hold(CLOSE, 12)
         escape = self._overhead_escape(obj) if self.after_fixture else None
         if escape is not None:  # slide out from under it before lifting
@@ -458,9 +477,17 @@ class Expert:
             else surface
         # over the holder and over anything on the way there (a wine rack beside the stove)
         reach = 0.5 * float(np.max(hi[:2] - lo[:2])) + 0.01  # its radius, for a bowl
-        on_way = self._path_top(obj, s.pos(obj)[:2], xy, reach, cap=lo[2] + 0.35)
+        start = s.pos(obj)[:2]
+        on_way = self._path_top(obj, start, xy, reach, cap=lo[2] + 0.35)
         clear = max(surface, float(top), on_way) + 0.05 + below
-        lift = max(clear, s.hand()[2] + 0.08)
+        # what it stands on, if that is the highest thing on the way (a bowl on the wooden
+        # cabinet's top): carried at the support's height only until it is off it
+        support = self._support(obj)
+        rest = max(surface, float(top), self._path_top(obj, start, xy, reach, cap=lo[2] + 0.35,
+                                                       skip=support)) + 0.05 + below
+        off_support = self._leave_support(obj, support, xy) if rest < clear - 0.02 else None
+        # off a support the lift is only what clears it: an arm far out stretches as it rises
+        lift = max(clear, s.hand()[2] + (0.04 if off_support is not None else 0.08))
         yield from self.move(np.array([*s.hand()[:2], lift]), tol=0.015, budget=60)
         # an object held by its rim (a plate, a bowl) tilts as it rises: its low edge, not its
         # bottom at the grasp, has to clear the holder
@@ -469,6 +496,13 @@ class Expert:
             lift += sag
             below += sag
             yield from self.move(np.array([*s.hand()[:2], lift]), tol=0.015, budget=40)
+
+        if off_support is not None:  # off the support at its height, then down the slope
+            low = lift - (clear - rest)
+            yield from self.move(lambda: np.array([*(off_support - (s.pos(obj)[:2]
+                                                                    - s.hand()[:2])), lift]),
+                                 tol=0.02, budget=60)
+            lift = low
 
         def over() -> np.ndarray:
             return np.array([*(xy - (s.pos(obj)[:2] - s.hand()[:2])), lift])
@@ -483,6 +517,40 @@ class Expert:
         yield from self.hold(OPEN, 10)
         yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
 
+    def _support(self, obj: str) -> tuple[str, ...]:
+        """The objects and fixtures `obj` stands on: those with a collision geom under its
+        footprint whose top is within 2 cm of its bottom."""
+        s, raw = self.scene, self.env.raw
+        lo, hi = s.box(obj)
+        out = []
+        for name in (*raw.objects_dict, *raw.fixtures_dict):
+            if name == obj:
+                continue
+            for g in s.geoms(name):
+                a, b = bounding_box(s.m, s.d, [g])
+                if abs(b[2] - lo[2]) < 0.02 and (a[:2] < hi[:2]).all() and (b[:2] > lo[:2]).all():
+                    out.append(name)
+                    break
+        return tuple(out)
+
+    def _leave_support(self, obj: str, support: tuple[str, ...], xy: np.ndarray
+                       ) -> np.ndarray | None:
+        """The first point (xy of the object's centre, 2 cm steps) on the straight way from
+        where `obj` stands to `xy` at which its footprint, with 3 cm to spare, is off every
+        support's bounding box; None if there is no support or the way never leaves it."""
+        s = self.scene
+        if not support:
+            return None
+        lo, hi = s.box(obj)
+        half = 0.5 * (hi[:2] - lo[:2]) + 0.03
+        boxes = [s.box(n) for n in support]
+        start = s.pos(obj)[:2]
+        n = max(2, int(np.ceil(np.linalg.norm(xy - start) / 0.02)) + 1)
+        for p in np.linspace(start, xy, n):
+            if all(((p + half) < a[:2]).any() or ((p - half) > b[:2]).any() for a, b in boxes):
+                return p
+        return None
+
     def _way_blocked(self, obj: str, hand: np.ndarray, above: np.ndarray) -> bool:
         """Whether the straight way from `hand` down to `above` (over the grasp of `obj`)
         passes within WAY_M of something, lower than the hand, whose top stands less than
@@ -491,19 +559,20 @@ class Expert:
             > above[2] - WAY_CLEAR_M
 
     def _path_top(self, obj: str, start: np.ndarray, stop: np.ndarray, reach: float,
-                  cap: float) -> float:
+                  cap: float, skip: tuple[str, ...] = ()) -> float:
         """The highest top (world z, metres) of the other objects' and fixtures' collision
         geoms that come within `reach` metres of the straight path from `start` to `stop`
         (xy), measured to the geom itself at four heights from its bottom to its top (a
         turned panel's bounding box reaches far wider than the panel), leaving out those
-        whose top is above `cap` (what a carry does not go over); -inf if none."""
+        whose top is above `cap` (what a carry does not go over) and those named in `skip`;
+        -inf if none."""
         s, raw = self.scene, self.env.raw
         n = max(2, int(np.ceil(np.linalg.norm(stop - start) / 0.02)) + 1)
         path = np.linspace(start, stop, n)
         plo, phi = path.min(0) - reach, path.max(0) + reach
         best = -np.inf
         for name in (*raw.objects_dict, *raw.fixtures_dict):
-            if name == obj:
+            if name == obj or name in skip:
                 continue
             for g in s.geoms(name):
                 a, b = bounding_box(s.m, s.d, [g])
