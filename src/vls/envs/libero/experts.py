@@ -2,7 +2,8 @@
 
 A plan is read from the task's BDDL goal (`env.goal`), one skill per predicate:
   (on A B) / (in A region)   pick A, carry it over B's body or the region's site (high enough
-                             to clear B's holder and whatever stands on the way), lower, release
+                             to clear B's holder and whatever stands on the way; off a raised
+                             support at its height, then down), lower, release
   (open R)                   grasp the drawer's handle and slide it along its joint
   (turnon S) / (turnoff S)   sweep closed fingers round the stove knob's axis against its bar
   (close R)                  push a drawer in (level hand), or sweep a door shut round its hinge
@@ -14,7 +15,8 @@ ones (bowls, plates) by the rim, one finger inside, on the side with room for th
 grasp and at the place and within the arm's reach. Motion: a proportional
 controller on the grip site in world metres (OSC_POSE: a[:3] = 1 -> 5 cm), the hand kept
 pointing down at the grasp's yaw (a[3:6] = axis-angle error / 0.5 rad), speed capped near
-contact. A skill that runs past its step budget moves on; success is only the env's own check.
+contact; a grasp's descent adds an integral term once the hand stalls (OSC_POSE's steady error
+far out). A skill that runs past its step budget moves on; success is only the env's own check.
 """
 
 from __future__ import annotations
@@ -198,9 +200,9 @@ class Expert:
         """Steer the grip site to `target` until within `tol` metres or `budget` steps. With
         `integral`, once the hand stalls (under STALL_M a step) short of the target, the
         error's running sum (KI a step, at most I_MAX metres) is added past the speed cap:
-        OSC_POSE leaves a steady error of 2-4 cm where the arm
-        reaches far and high (a bowl on the wooden cabinet's top, 0.73 m from the base), which
-        a proportional command capped for a gentle descent never closes."""
+        OSC_POSE leaves a steady error of 2-4 cm where the arm reaches far and high (a bowl on
+        the wooden cabinet's top, 0.73 m from the base), which a proportional command capped
+        for a gentle descent never closes."""
         acc, last = np.zeros(3), None
         for _ in range(budget):
             t = target() if callable(target) else target
