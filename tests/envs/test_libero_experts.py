@@ -146,3 +146,22 @@ def test_an_integral_move_closes_the_steady_error_a_capped_proportional_one_leav
         ex.scene.apply(a)
     err = float(np.linalg.norm(ex.scene.hand() - target))
     assert (err < 0.005) == integral
+
+
+def test_after_a_drawer_the_hand_leans_back_where_its_upright_wrist_would_stand_on_a_wall():
+    base = ((-0.66, 0.0, 0.5), (0.01, 0.01, 0.01))  # the arm's base: the wrist faces away
+    grasp = np.array([0.0, 0.0, 0.93])
+    # an open drawer's side wall 4 cm ahead of the grasp (away from the base), its top at
+    # 1.12 m: where link 6 (14-29 cm over the grip site, 5.5 cm ahead of it) would rest
+    wall = ((0.04, 0.0, 1.09), (0.003, 0.1, 0.03))
+    lean = expert({"robot0_base": base, "wall": wall}, after_fixture=True)._lean(grasp, "bowl")
+    # fingertips forward along the base-to-grasp line, by 25 degrees; the closing axis (y)
+    # kept
+    assert lean @ np.array([0.0, 0.0, -1.0]) == pytest.approx(
+        [np.sin(np.radians(25)), 0.0, -np.cos(np.radians(25))])
+    assert lean @ np.array([0.0, 1.0, 0.0]) == pytest.approx([0.0, 1.0, 0.0])
+    # the wall 10 cm ahead, or before any drawer skill: upright
+    far = ((0.1, 0.0, 1.09), (0.003, 0.1, 0.03))
+    assert expert({"robot0_base": base, "wall": far}, after_fixture=True)._lean(
+        grasp, "bowl") is None
+    assert expert({"robot0_base": base, "wall": wall})._lean(grasp, "bowl") is None

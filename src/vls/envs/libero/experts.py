@@ -38,6 +38,10 @@ RIM_SLIDES = (0.0, 0.02, -0.02, 0.04, -0.04)
 # within WAY_M (metres) of something whose top stands less than WAY_CLEAR_M under the line's
 # end (a swapped orange juice bottle beside the chocolate pudding, knocked into the grasp)
 WAY_M, WAY_CLEAR_M = 0.05, 0.03
+# after a drawer skill, a grasp whose wrist would stand on something leans the hand back by this
+# much (radians) about the horizontal axis across the base-to-grasp line (an open drawer's wall
+# beside the bowl, libero-goal's top drawer: 15/20 on seeds 0-19 upright, 20/20 leaning)
+LEAN_RAD = np.radians(25.0)
 # `Expert.move(integral=True)`: the error's running sum, this fraction of it a step, capped,
 # summed while the hand moves less than STALL_M (metres) a step
 KI, I_MAX, STALL_M = 0.1, 0.03, 0.002
@@ -179,6 +183,7 @@ class Expert:
         self.after_fixture = False
         self.yaw = 0.0
         self.grip = OPEN
+        self.lean: np.ndarray | None = None  # a world rotation applied to the hand's, or None
         self.plan = self._skills()
 
     # -- low level ---------------------------------------------------------------------------
@@ -190,6 +195,8 @@ class Expert:
         if n > speed:
             a[:3] *= speed / n
         want = _rz(self.yaw) @ self.down
+        if getattr(self, "lean", None) is not None:
+            want = self.lean @ want
         a[3:6] = np.clip(_axis_angle(want @ s.hand_rot().T) / 0.5 * 1.5, -1, 1)
         a[6] = self.grip
         return a
@@ -454,6 +461,7 @@ class Expert:
         self.down = self.pointing_down
         xy, surface = self._place_target(target, kind)
         grasp, self.yaw, off = self._grasp(obj, xy, surface + 0.02, target)
+        self.lean = self._lean(grasp, obj)
         self.grip = OPEN
         down = grasp + [*off, 0.0]  # where the hand comes down: beside an overhang, if any
         above = down + [0, 0, 0.10]
@@ -518,6 +526,33 @@ class Expert:
         yield from self.move(release, speed=0.5, budget=40)
         yield from self.hold(OPEN, 10)
         yield from self.move(s.hand() + [0, 0, 0.08], budget=30)
+        self.lean = None
+
+    def _wrist_box(self, hand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) world box round the wrist (the Panda's link 6 collision mesh) for an upright
+        hand with its grip site at `hand`: measured on robosuite's Panda along the xy direction
+        u from the arm's base to the hand, it spans u in [-13, +5.5] cm, 6 cm either side of u,
+        and 14-29 cm over the grip site."""
+        base = self.scene.d.body("robot0_base").xpos[:2]
+        u = hand[:2] - base
+        u = u / max(float(np.linalg.norm(u)), 1e-9)
+        v = np.array([-u[1], u[0]])
+        xy = np.array([hand[:2] + a * u + b * v for a in (-0.13, 0.055) for b in (-0.06, 0.06)])
+        return (np.array([*xy.min(0), hand[2] + 0.14]), np.array([*xy.max(0), hand[2] + 0.29]))
+
+    def _lean(self, grasp: np.ndarray, obj: str) -> np.ndarray | None:
+        """After a drawer skill, the rotation (world, [3, 3]) that leans the hand back by
+        LEAN_RAD, fingertips forward and wrist towards the arm's base, where the upright
+        wrist at `grasp` would overlap something (the open drawer's wall beside the bowl, on
+        which link 6 rests 4 cm over the grasp); None otherwise. The tilt is about the axis
+        across the base-to-grasp line, so a rim grasp closing along it keeps its pads square."""
+        if not self.after_fixture or self.scene.box_overlap(*self._wrist_box(grasp), obj) >= 0:
+            return None
+        u = grasp[:2] - self.scene.d.body("robot0_base").xpos[:2]
+        u = u / max(float(np.linalg.norm(u)), 1e-9)
+        # Rodrigues' formula about the axis (u_y, -u_x, 0): k is its cross-product matrix
+        k = np.array([[0.0, 0.0, -u[0]], [0.0, 0.0, -u[1]], [u[0], u[1], 0.0]])
+        return np.eye(3) + np.sin(LEAN_RAD) * k + (1 - np.cos(LEAN_RAD)) * k @ k
 
     def _support(self, obj: str) -> tuple[str, ...]:
         """The objects and fixtures `obj` stands on: those with a collision geom under its
