@@ -165,3 +165,16 @@ def test_after_a_drawer_the_hand_leans_back_where_its_upright_wrist_would_stand_
     assert expert({"robot0_base": base, "wall": far}, after_fixture=True)._lean(
         grasp, "bowl") is None
     assert expert({"robot0_base": base, "wall": wall})._lean(grasp, "bowl") is None
+
+
+def test_the_level_hand_goes_high_first_where_its_body_would_sweep_what_stands_in_front():
+    # the hand 15 cm over the bowl's top and 30 cm back, going to 8 cm in front of a handle at
+    # 1.015 m: its body reaches 10 cm under the grip site, to 0.915 m, under the bowl's top
+    # (0.95 m) on the straight way
+    hand, far = np.array([-0.3, 0.0, 1.17]), np.array([0.2, 0.0, 1.015])
+    cabinet = ((0.27, 0.0, 1.0), (0.05, 0.2, 0.1))  # the handle's own, 2 cm on: left out
+    ex = expert({"cabinet": cabinet})
+    assert ex._level_way_blocked("cabinet", hand, far)  # the bowl, on the way
+    # the way 20 cm beside the bowl, or a handle high enough for the body to pass over it
+    assert not ex._level_way_blocked("cabinet", hand + [0, 0.2, 0], far + [0, 0.2, 0])
+    assert not ex._level_way_blocked("cabinet", hand, far + [0, 0, 0.07])

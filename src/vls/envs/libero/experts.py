@@ -42,6 +42,11 @@ WAY_M, WAY_CLEAR_M = 0.05, 0.03
 # much (radians) about the horizontal axis across the base-to-grasp line (an open drawer's wall
 # beside the bowl, libero-goal's top drawer: 15/20 on seeds 0-19 upright, 20/20 leaning)
 LEAN_RAD = np.radians(25.0)
+# the level hand's body reaches 10 cm below its grip site (the fingers close vertically): on
+# its way to a drawer's handle it goes at its own height first where the straight way passes
+# within 5 cm of something whose top stands less than 1 cm under that body (libero-goal's
+# middle drawer, seeds 35 and 38: it swept the bowl in front of the cabinet under link 6)
+LEVEL_BODY_M = 0.10
 # `Expert.move(integral=True)`: the error's running sum, this fraction of it a step, capped,
 # summed while the hand moves less than STALL_M (metres) a step
 KI, I_MAX, STALL_M = 0.1, 0.03, 0.002
@@ -59,6 +64,13 @@ def _axis_angle(r: np.ndarray) -> np.ndarray:
         _, vecs = np.linalg.eigh((r + r.T) / 2)
         return vecs[:, -1] * angle
     return v / n * angle
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix [3, 3] by `angle` (radians) about the unit `axis` (Rodrigues)."""
+    x, y, z = axis
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -550,9 +562,7 @@ class Expert:
             return None
         u = grasp[:2] - self.scene.d.body("robot0_base").xpos[:2]
         u = u / max(float(np.linalg.norm(u)), 1e-9)
-        # Rodrigues' formula about the axis (u_y, -u_x, 0): k is its cross-product matrix
-        k = np.array([[0.0, 0.0, -u[0]], [0.0, 0.0, -u[1]], [u[0], u[1], 0.0]])
-        return np.eye(3) + np.sin(LEAN_RAD) * k + (1 - np.cos(LEAN_RAD)) * k @ k
+        return _rotation(np.array([u[1], -u[0], 0.0]), LEAN_RAD)
 
     def _support(self, obj: str) -> tuple[str, ...]:
         """The objects and fixtures `obj` stands on: those with a collision geom under its
@@ -742,6 +752,10 @@ class Expert:
                                                   for g in gs]))]].copy()
         self.down, self.yaw, self.grip = self._level(out), 0.0, OPEN
         far = handle + 0.08 * out
+        here = s.hand()
+        if self._level_way_blocked(parent, here, far):
+            yield from self.move(np.array([*far[:2], max(here[2], far[2])]), budget=80,
+                                 tol=0.02)
         yield from self.move(far, budget=120, tol=0.01)
         # the grip site 6 mm behind the bar's centre: the pads close on the whole bar
         yield from self.move(handle - 0.006 * out, speed=0.5, tol=0.006, budget=60)
@@ -758,6 +772,13 @@ class Expert:
                              tol=0.02, budget=40)
         yield from self._point_down()
         self.after_fixture = True
+
+    def _level_way_blocked(self, cabinet: str, hand: np.ndarray, far: np.ndarray) -> bool:
+        """Whether the level hand's body (LEVEL_BODY_M under its grip site) would sweep
+        something, lower than the hand, on the straight way from `hand` to `far` (in front of
+        a handle of `cabinet`, which is left out)."""
+        return self._path_top(cabinet, hand[:2], far[:2], WAY_M, cap=hand[2]) \
+            > far[2] - LEVEL_BODY_M - 0.01
 
     def _level(self, out: np.ndarray) -> np.ndarray:
         """The level hand facing a drawer that comes out along `out` (xy): approach axis
