@@ -121,10 +121,11 @@ def test_a_carry_leaves_its_support_at_the_supports_height_and_only_then_comes_d
 
 class _Plant:
     """A grip site that moves 60 % of what an action asks (x 5 cm a unit) and is pushed back up
-    1 cm a step: an arm far out and high whose OSC leaves a steady error above its target."""
+    1 cm a step: an arm far out and high whose OSC leaves a steady error above its target (or,
+    with `touching`, a hand held up by an object)."""
 
-    def __init__(self) -> None:
-        self.p = np.array([0.0, 0.0, 1.0])
+    def __init__(self, touching: bool = False) -> None:
+        self.p, self.touching = np.array([0.0, 0.0, 1.0]), touching
 
     def hand(self) -> np.ndarray:
         return self.p.copy()
@@ -132,20 +133,25 @@ class _Plant:
     def hand_rot(self) -> np.ndarray:
         return np.diag([1.0, -1.0, -1.0])
 
+    def hand_touches(self) -> bool:
+        return self.touching
+
     def apply(self, a: np.ndarray) -> None:
         self.p = self.p + 0.6 * 0.05 * a[:3] + np.array([0.0, 0.0, 0.01])
 
 
-@pytest.mark.parametrize("integral", [False, True])
-def test_an_integral_move_closes_the_steady_error_a_capped_proportional_one_leaves(integral):
+@pytest.mark.parametrize("integral, touching", [(False, False), (True, False), (True, True)])
+def test_an_integral_move_closes_the_steady_error_a_capped_proportional_one_leaves(
+        integral, touching):
+    # and only where the hand touches nothing: pushing on an object slides the hand off it
     ex = Expert.__new__(Expert)
-    ex.scene, ex.yaw, ex.grip = _Plant(), 0.0, -1.0
+    ex.scene, ex.yaw, ex.grip = _Plant(touching), 0.0, -1.0
     ex.down = ex.scene.hand_rot()
     target = np.array([0.0, 0.0, 0.95])
     for a in ex.move(target, speed=0.5, tol=0.005, budget=50, integral=integral):
         ex.scene.apply(a)
     err = float(np.linalg.norm(ex.scene.hand() - target))
-    assert (err < 0.005) == integral
+    assert (err < 0.005) == (integral and not touching)
 
 
 def test_after_a_drawer_the_hand_leans_back_where_its_upright_wrist_would_stand_on_a_wall():

@@ -176,6 +176,15 @@ class Scene:
                     worst = min(worst, -depth)
         return worst
 
+    def hand_touches(self) -> bool:
+        """Whether any of the hand's or fingers' geoms is in contact with something now."""
+        if not hasattr(self, "_hand_geoms"):
+            names = [self.m.body(b).name for b in range(self.m.nbody)]
+            self._hand_geoms = {g for g in range(self.m.ngeom)
+                                if names[int(self.m.geom_bodyid[g])].startswith("gripper0")}
+        return any(int(c.geom1) in self._hand_geoms or int(c.geom2) in self._hand_geoms
+                   for c in self.d.contact[: self.d.ncon])
+
     def closing_dir(self) -> np.ndarray:
         """Unit xy direction along which the fingers close, now."""
         v = (self.d.body("gripper0_leftfinger").xpos - self.d.body("gripper0_rightfinger").xpos)
@@ -217,7 +226,8 @@ class Expert:
              tol: float = 0.008, budget: int = 80, integral: bool = False
              ) -> Iterator[np.ndarray]:
         """Steer the grip site to `target` until within `tol` metres or `budget` steps. With
-        `integral`, once the hand stalls (under STALL_M a step) short of the target, the
+        `integral`, once the hand stalls (under STALL_M a step) short of the target touching
+        nothing (a hand held up by an object is left alone: pushing on slides it off), the
         error's running sum (KI a step, at most I_MAX metres) is added past the speed cap:
         OSC_POSE leaves a steady error of 2-4 cm where the arm reaches far and high (a bowl on
         the wooden cabinet's top, 0.73 m from the base), which a proportional command capped
@@ -231,7 +241,8 @@ class Expert:
                 return
             a = self._action(t, speed)
             if integral:
-                if last is not None and np.linalg.norm(here - last) < STALL_M:
+                if last is not None and np.linalg.norm(here - last) < STALL_M \
+                        and not self.scene.hand_touches():
                     acc = np.clip(acc + KI * err, -I_MAX, I_MAX)
                 a[:3] = np.clip(a[:3] + acc / 0.05 * 1.5, -1.0, 1.0)
             last = here
