@@ -145,7 +145,7 @@ def test_an_integral_move_closes_the_steady_error_a_capped_proportional_one_leav
         integral, touching):
     # and only where the hand touches nothing: pushing on an object slides the hand off it
     ex = Expert.__new__(Expert)
-    ex.scene, ex.yaw, ex.grip = _Plant(touching), 0.0, -1.0
+    ex.scene, ex.yaw, ex.grip, ex.lean = _Plant(touching), 0.0, -1.0, None
     ex.down = ex.scene.hand_rot()
     target = np.array([0.0, 0.0, 0.95])
     for a in ex.move(target, speed=0.5, tol=0.005, budget=50, integral=integral):
@@ -184,3 +184,16 @@ def test_the_level_hand_goes_high_first_where_its_body_would_sweep_what_stands_i
     # the way 20 cm beside the bowl, or a handle high enough for the body to pass over it
     assert not ex._level_way_blocked("cabinet", hand + [0, 0.2, 0], far + [0, 0.2, 0])
     assert not ex._level_way_blocked("cabinet", hand, far + [0, 0, 0.07])
+
+
+def test_the_hand_touches_only_what_its_geoms_are_in_contact_with():
+    # a free finger pad (a body named as robosuite names the gripper's) pressed into the bowl's
+    # top, then 5 cm over it
+    for z, touching in ((0.95, True), (1.0, False)):
+        m = mujoco.MjModel.from_xml_string(
+            f'<mujoco><worldbody>{BOWL}<body name="gripper0_pad" pos="0 0 {z}"><freejoint/>'
+            '<geom type="box" size="0.01 0.01 0.01"/></body></worldbody></mujoco>')
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        raw = SimpleNamespace(objects_dict={}, fixtures_dict={}, robots=[None])
+        assert Scene(SimpleNamespace(model=m, data=d, raw=raw)).hand_touches() == touching

@@ -85,6 +85,8 @@ class Scene:
         self.env, self.m, self.d = env, env.model, env.data
         self.robot = env.raw.robots[0]
         self._geoms: dict[str, list[int]] = {}
+        self._hand_geoms = {g for g in range(self.m.ngeom)
+                            if self.m.body(int(self.m.geom_bodyid[g])).name.startswith("gripper0")}
 
     def hand(self) -> np.ndarray:
         return self.d.site_xpos[self.robot.eef_site_id].copy()
@@ -178,10 +180,6 @@ class Scene:
 
     def hand_touches(self) -> bool:
         """Whether any of the hand's or fingers' geoms is in contact with something now."""
-        if not hasattr(self, "_hand_geoms"):
-            names = [self.m.body(b).name for b in range(self.m.nbody)]
-            self._hand_geoms = {g for g in range(self.m.ngeom)
-                                if names[int(self.m.geom_bodyid[g])].startswith("gripper0")}
         return any(int(c.geom1) in self._hand_geoms or int(c.geom2) in self._hand_geoms
                    for c in self.d.contact[: self.d.ncon])
 
@@ -216,7 +214,7 @@ class Expert:
         if n > speed:
             a[:3] *= speed / n
         want = _rz(self.yaw) @ self.down
-        if getattr(self, "lean", None) is not None:
+        if self.lean is not None:
             want = self.lean @ want
         a[3:6] = np.clip(_axis_angle(want @ s.hand_rot().T) / 0.5 * 1.5, -1, 1)
         a[6] = self.grip
