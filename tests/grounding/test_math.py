@@ -96,6 +96,47 @@ def test_outliers_are_dropped_before_the_centre():
     np.testing.assert_allclose(kps[0].xyz, (0.0, 0.5, 0.02), atol=2e-3)
 
 
+def _seen_box(centre, half, eye, size=128, fovy=45.0):
+    """The points a pinhole camera at `eye` looking at `centre` sees of an axis-aligned box
+    (ray-box intersection per pixel centre), as a simulator's depth and mask give them."""
+    centre, half, eye = (np.asarray(v, float) for v in (centre, half, eye))
+    fwd = (centre - eye) / np.linalg.norm(centre - eye)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(fwd, right)
+    k = intrinsics(fovy, size, size)
+    u, v = np.meshgrid(np.arange(size) + 0.5, np.arange(size) + 0.5)
+    rays = ((u - k[0, 2]) / k[0, 0])[..., None] * right \
+        + ((v - k[1, 2]) / k[1, 1])[..., None] * down + fwd
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0 = (centre - half - eye) / rays
+        t1 = (centre + half - eye) / rays
+    near = np.nanmax(np.minimum(t0, t1), axis=-1)
+    far = np.nanmin(np.maximum(t0, t1), axis=-1)
+    hit = (near <= far) & (near > 0)
+    return eye + near[hit][:, None] * rays[hit]
+
+
+def test_a_far_flat_box_seen_at_a_grazing_angle_keeps_its_far_rows():
+    # LIBERO's cream cheese (8.1 x 4.3 x 1.8 cm) 1.1 m from the agentview camera, 33 degrees
+    # under it, at 128 x 128: its points 8 mm apart, its top's rows 1.3 cm apart
+    centre, half = (-0.42, 0.2, 0.909), (0.0405, 0.0215, 0.009)
+    pts = _seen_box(centre, half, eye=(0.66, 0.0, 1.61))
+    assert 25 <= len(pts) <= 60
+    cloud = ObjectCloud("cream cheese", pts, np.zeros((len(pts), 0)))
+    kept = clean(cloud, ProposalConfig())
+    assert len(kept.points) == len(pts)  # a fixed 1.5 cm radius kept 27 of 37 on LIBERO
+    np.testing.assert_allclose(propose([cloud], ProposalConfig(max_per_object=0))[0].xyz,
+                               centre, atol=0.01)
+    # with the radius fixed at 1.5 cm the far rows go, and the centre comes towards the camera
+    fixed = propose([cloud], ProposalConfig(max_per_object=0, outlier_spacing=0.0))[0].xyz
+    assert fixed[0] - centre[0] > 0.015
+    # a stray 10 cm behind it (a mask that bled onto the table) still goes
+    stray = np.array([[centre[0] - 0.1, centre[1], 0.9]] * 3)
+    dirty = ObjectCloud("cream cheese", np.concatenate([pts, stray]), np.zeros((len(pts) + 3, 0)))
+    assert len(clean(dirty, ProposalConfig()).points) == len(pts)
+
+
 def test_near_candidates_merge_and_workspace_filters():
     pts, feats = box_cloud((0.0, 0.5, 0.02), half=(0.004, 0.004, 0.004))  # 8 mm: one keypoint
     kps = propose([ObjectCloud("bead", pts, feats)], ProposalConfig(max_per_object=6))

@@ -279,6 +279,41 @@ def test_a_tall_object_is_grasped_near_its_top_a_short_one_at_its_keypoint():
         assert "torch.tensor([0.000, 0.000, 0.040])" in cube_program.stages[-1].source
 
 
+def test_a_flat_object_is_shut_on_only_as_low_as_the_robot_s_pads_reach_its_side():
+    """LIBERO's cream cheese is 1.8 cm tall (its top surface point 9 mm over its keypoint).
+    With the Panda's pads (4 mm under its grip site to 12 mm over it) a hand shut 1.2 cm over
+    the keypoint meets 3 mm of the box and holds nothing: where the suite gives `pad_below`,
+    the fingers stay open, and are asked to shut, only within 5 mm of the keypoint's height;
+    without it the zone is SHUT_M (2 cm), and a tall object's is unchanged."""
+    cheese = [Keypoint(0, "cream cheese 1", (-0.42, 0.2, 0.909)),
+              Keypoint(1, "cream cheese 1 point 1", (-0.40, 0.21, 0.918)),
+              Keypoint(2, "akita black bowl 1", (-0.2, -0.05, 0.93))]
+    instruction = "put the cream cheese in the bowl"
+    panda = compile_instruction(instruction, cheese, pad_below=0.004)
+    plain = compile_instruction(instruction, cheese)
+    assert "height=0.005" in panda.stages[0].source
+    assert "height=0.005" not in plain.stages[0].source
+    kp = (-0.42, 0.2, 0.909)
+
+    def down_and_stay(dz):  # down to dz over the keypoint, then 4 actions there
+        p = down_to((kp[0], kp[1], kp[2] + dz))
+        return torch.cat([p, p[:, -1:].repeat(1, 4, 1)], dim=1)
+
+    shut, open_ = torch.cat([-torch.ones(1, 16), torch.ones(1, 4)], dim=1), -torch.ones(1, 20)
+    high, low = down_and_stay(0.012), down_and_stay(0.002)
+    # with the pads known: 2 mm over the keypoint the close is asked for; 12 mm over it, not
+    assert score_with(panda, 0, low, shut) > score_with(panda, 0, low, open_) + 0.15
+    assert abs(score_with(panda, 0, high, shut) - score_with(panda, 0, high, open_)) < 0.05
+    # without them it is asked for 12 mm over it too
+    assert score_with(plain, 0, high, shut) > score_with(plain, 0, high, open_) + 0.15
+    bottle = [Keypoint(0, "wine bottle 1", (-0.088, -0.001, 0.980)),
+              Keypoint(1, "wine bottle 1 point 1", (-0.090, 0.004, 1.057)),
+              Keypoint(2, "wine rack 1", (0.039, -0.187, 1.049))]
+    assert compile_instruction("put the wine bottle on the rack", bottle, pad_below=0.004
+                               ).stages[0].source == compile_instruction(
+        "put the wine bottle on the rack", bottle).stages[0].source
+
+
 def test_the_carry_holds_the_object_over_the_target_but_not_far_above_it():
     program = compile_instruction("put the red cube on the plate", SCENE)
     carry = [s.name for s in program.stages].index("carry")

@@ -27,7 +27,7 @@ def test_the_default_frame_is_meta_world_s_and_libero_s_is_the_views():
     assert lib["toward"] == pytest.approx((-1.0, 0.0, 0.0))
     assert get_suite("libero-goal").compiler_frame() == {
         "closing_axis": (0.0, 1.0), "front": (1.0, 0.0), "ahead": (1.0, 0.0),
-        "grasp_handles": True, "hook_front": False}
+        "grasp_handles": True, "hook_front": False, "pad_below": 0.004}
     assert get_suite("metaworld").compiler_frame()["grasp_handles"] is False
     for bad in ({"front": (0, 0)}, {"ahead": (1.0, float("nan"))}, {"closing_axis": (0, 0, 1)}):
         with pytest.raises(CompileError, match=next(iter(bad))):

@@ -65,11 +65,15 @@ class Suite:
     # pull, coming along the pull (the compiler's hook_front); False: at the handle's grounded
     # centre (the tabletop's handle, hooked from behind its centre)
     hook_front: bool = False
+    # how far (metres) the finger pads reach under the tool centre (the compiler's pad_below:
+    # a flat object's grasp shuts only where the pads close on its side); None: not modelled
+    pad_below: float | None = None
 
     def compiler_frame(self) -> dict[str, Any]:
         """The suite's keyword arguments for `compile_instruction`: its robot and its frame."""
         return {"closing_axis": self.closing_axis, "front": self.front, "ahead": self.ahead,
-                "grasp_handles": self.grasp_handles, "hook_front": self.hook_front}
+                "grasp_handles": self.grasp_handles, "hook_front": self.hook_front,
+                "pad_below": self.pad_below}
 
 
 def get_suite(name: str) -> Suite:
@@ -136,7 +140,10 @@ def get_suite(name: str) -> Suite:
                      # at x = +0.66 and looks back at it, so the views' front is +x too
                      front=(1.0, 0.0), ahead=(1.0, 0.0),
                      # a cabinet drawer's handle is a bar the Panda's fingers close round
-                     grasp_handles=True)
+                     grasp_handles=True,
+                     # robosuite's Panda: its finger pads span 4 mm under the grip site to
+                     # 12 mm over it (the pad geoms in the site's frame)
+                     pad_below=0.004)
     raise ValueError(f"unknown suite {name!r}; known: {SUITES}")
 
 

@@ -30,7 +30,12 @@ class ProposalConfig:
     pca_dims: int = 3
     xyz_weight: float = 1.0  # weight of normalised xyz against the (unit-variance) features
     merge_radius: float = 0.02  # m
-    outlier_radius: float = 0.015  # m: DBSCAN eps for the outlier filter
+    outlier_radius: float = 0.015  # m: DBSCAN eps for the outlier filter, at least
+    # outlier_spacing x the cloud's median point spacing: a far object seen at a grazing angle
+    # (LIBERO's cream cheese 1.1 m from the agentview camera: 8 mm between its points, its top's
+    # rows 1.3 cm apart) kept only its front rows at 1.5 cm, its centre 1.7-2.7 cm towards the
+    # camera, and the hand closed in front of it
+    outlier_spacing: float = 2.5
     min_points: int = 8  # an object with fewer points after filtering gets no keypoints
     max_points: int = 3000  # per object, subsampled (deterministically) above this
     workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
@@ -41,6 +46,8 @@ class ProposalConfig:
             raise GroundingError("max_per_object >= 0, pca_dims >= 1, min_points >= 1")
         if not (self.merge_radius > 0 and self.outlier_radius > 0 and self.xyz_weight >= 0):
             raise GroundingError("merge_radius and outlier_radius must be > 0 metres")
+        if self.outlier_spacing < 0:
+            raise GroundingError("outlier_spacing must be >= 0")
 
 
 @dataclass
@@ -72,7 +79,8 @@ def _sklearn():
 
 
 def clean(cloud: ObjectCloud, config: ProposalConfig) -> ObjectCloud:
-    """Subsample to `max_points`, keep the largest DBSCAN cluster."""
+    """Subsample to `max_points`, keep the largest DBSCAN cluster (its radius scaled up for a
+    sparse cloud: `ProposalConfig.outlier_spacing`)."""
     cluster, _ = _sklearn()
     pts, feats = cloud.points, cloud.features
     if len(pts) > config.max_points:
@@ -81,7 +89,11 @@ def clean(cloud: ObjectCloud, config: ProposalConfig) -> ObjectCloud:
         keep.sort()
         pts, feats = pts[keep], feats[keep]
     if len(pts) >= config.min_points:
-        labels = cluster.DBSCAN(eps=config.outlier_radius, min_samples=4).fit_predict(pts)
+        from scipy.spatial import cKDTree
+
+        spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+        eps = max(config.outlier_radius, config.outlier_spacing * spacing)
+        labels = cluster.DBSCAN(eps=eps, min_samples=4).fit_predict(pts)
         if (labels >= 0).any():
             main = np.bincount(labels[labels >= 0]).argmax()
             pts, feats = pts[labels == main], feats[labels == main]

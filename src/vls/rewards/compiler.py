@@ -130,7 +130,8 @@ def _vec(v: Sequence[float]) -> str:
 
 
 def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
-           raise_by: float = 0.0, along: Sequence[float] | None = None) -> _Stage:
+           raise_by: float = 0.0, along: Sequence[float] | None = None,
+           shut: float = SHUT_M) -> _Stage:
     """Down onto `obj` from above with the fingers open until they are around it, and shut
     there (the stage ends with the close). A narrow object is taken `raise_by` metres over
     its keypoint (`Scene.grasp_raise`: a tall one near its top). `radius`: a wide object's
@@ -138,7 +139,8 @@ def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
     radius from its centre (its middle holds nothing between the fingers); with the robot's
     closing `axis` (xy), only on the rim's two sides along it, where the fingers close across
     the wall. `along`: a narrow part (a drawer's handle) is come to along this direction
-    (`approach_along`), not from above."""
+    (`approach_along`), not from above. `shut`: how far over or under that point a narrow
+    object's hand shuts (`Scene.shut_height`; SHUT_M but for a flat object)."""
     if radius > 0:  # ... and shuts there: at a rim the policy's own close may not come
         inner = RIM_INNER * radius
         ring = f"radius={radius:.3f}, inner={inner:.3f}"
@@ -159,9 +161,11 @@ def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
     at = f"({obj} + {_vec((0, 0, raise_by))})" if raise_by > 0 else obj
     come = (f"approach_from_above(traj, {at}, height=0.05, scale=0.02)" if along is None
             else f"approach_along(traj, {at}, {_vec(along)}, scale=0.02)")
+    # a flat object: the fingers stay open, and are asked to shut, only that low
+    near = f"radius={SHUT_M}" + (f", height={shut:g}" if shut < SHUT_M else "")
     return _Stage("grasp", f"soft_and({come}, gripper_open_until_near(traj, grip, {at}, "
-                           f"radius={SHUT_M}) * gripper_shuts_there(traj, grip, {at}, "
-                           f"radius={SHUT_M}, height={SHUT_M}))", "close")
+                           f"{near}) * gripper_shuts_there(traj, grip, {at}, "
+                           f"radius={SHUT_M}, height={shut:g}))", "close")
 
 
 
@@ -214,7 +218,8 @@ def _pick_place(scene: Scene, o: Keypoint, goal: Target, axis: Sequence[float] |
     if clear is not None and clear > max(goal.xyz[2], o.xyz[2]) + LIFT_M + up:
         lift, floor = f"max({lift}, {clear:.3f})", f"max({floor}, {clear:.3f})"
         ceiling = max(ceiling, clear - goal.xyz[2] + HOVER_M)
-    return [_grasp(obj, grasp_radius(o.label), axis, scene.grasp_raise(o)),
+    return [_grasp(obj, grasp_radius(o.label), axis, scene.grasp_raise(o),
+                   shut=scene.shut_height(o, SHUT_M)),
             # up first, clear of what stands between (the hand dragged the bowl along the
             # table to the plate and lost it on the way: LIBERO dev seed 1021), and clear
             # of where the object starts (its grounded height now, a literal: the tracked
@@ -325,7 +330,8 @@ def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
         # take hold of the object and bring it to the target, as pushing policies trained on
         # Meta-World's push expert do (a "get behind, then push" program pulled the hand away
         # from the policy's own grasp: 0 / 10 under `position`)
-        return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o)),
+        return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o),
+                       shut=scene.shut_height(o, SHUT_M)),
                 _Stage("push", f"soft_and(reach(traj, {target.expr}, scale=0.04), "
                                "gripper_held_closed(grip))")]
 
@@ -359,7 +365,8 @@ def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
                  r"(?:\s+(?:off|from) the table)?$", t)
     if m:
         o = scene.resolve(m["obj"])
-        return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o)),
+        return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o),
+                       shut=scene.shut_height(o, SHUT_M)),
                 _Stage("lift", f"soft_and(reach(traj, {kp.format(o.id)} + {_vec((0, 0, 0.10))}), "
                                "gripper_held_closed(grip))")]
 
@@ -457,8 +464,8 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
                         closing_axis: Sequence[float] | None = None,
                         front: Sequence[float] | None = None,
                         ahead: Sequence[float] | None = None,
-                        grasp_handles: bool = False, hook_front: bool = False
-                        ) -> RewardProgram:
+                        grasp_handles: bool = False, hook_front: bool = False,
+                        pad_below: float | None = None) -> RewardProgram:
     """A validated RewardProgram for the instruction over these keypoints. `closing_axis`:
     the robot's fingers' closing direction in the world's xy plane (its own kinematics, as
     `Suite.closing_axis` gives it), for grasps by a rim; None: a rim anywhere round.
@@ -467,7 +474,8 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
     opens a drawer by closing its fingers round the handle and pulling (`Suite.grasp_handles`);
     False: it hooks the handle with the fingers open, as Meta-World's arm does, at its
     grounded centre, or, with `hook_front` (`Suite.hook_front`), at its front bar, arriving
-    along the pull."""
+    along the pull. `pad_below`: how far the robot's finger pads reach under its tool centre
+    (`Suite.pad_below`), for a flat object's grasp (`Scene.shut_height`); None: not modelled."""
     if not isinstance(instruction, str) or not instruction.strip():
         raise CompileError("the instruction is empty")
     if not keypoints:
@@ -475,7 +483,7 @@ def compile_instruction(instruction: str, keypoints: Sequence[Keypoint], horizon
     if closing_axis is not None:
         unit(closing_axis, "closing_axis")  # raises a CompileError that names it
     scene = Scene(keypoints, FRONT if front is None else front,
-                   AHEAD if ahead is None else ahead)
+                   AHEAD if ahead is None else ahead, pad_below)
     stages = _plan(instruction, scene, closing_axis, grasp_handles, hook_front=hook_front)
     data = {"task": instruction.strip(),
             "keypoints": [{"id": k.id, "label": k.label, "xyz": list(k.xyz)} for k in keypoints],

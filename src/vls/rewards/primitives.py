@@ -245,11 +245,15 @@ def _far(path: Tensor, p: Tensor, radius: float, margin: float) -> Tensor:
 
 
 def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.02,
-                            sharpness: float = 5.0, margin: float = 0.005) -> Tensor:
-    """The gripper stays open while the hand is farther than `radius` metres from p; closing
-    within it is left free (fingers closed too early land on top of the object). Action t is
-    judged at the position it starts from, path[:, t]."""
-    far = _far(path, p, radius, margin)
+                            sharpness: float = 5.0, margin: float = 0.005,
+                            height: float | None = None) -> Tensor:
+    """The gripper stays open while the hand is farther than `radius` metres from p (with
+    `height`: outside the cylinder `radius` round p horizontally and `height` over and under
+    it, for a flat object whose top the pads would close over); closing within it is left
+    free (fingers closed too early land on top of the object). Action t is judged at the
+    position it starts from, path[:, t]."""
+    far = _far(path, p, radius, margin) if height is None \
+        else 1.0 - _there(path, p, radius, height, margin, 0.0)
     return 1.0 - (far * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
 
 

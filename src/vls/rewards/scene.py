@@ -32,6 +32,9 @@ WIDE = {"bowl": 0.06, "plate": 0.09}
 # A tall object is grasped with the finger pads (about 2 cm long) TOP_M (metres) below its
 # visible top: on its upper part with a centimetre and a half to spare, the palm clear of the top
 TOP_M = 0.025
+# ... and a flat one where the pads' lower edge comes PAD_OVERLAP_M (metres) under its top: a
+# pad on its top edge alone slips off
+PAD_OVERLAP_M = 0.008
 # A drawer's face is seen as a line where its grounded points spread over FACE_SPREAD_M
 # (metres, RMS) along it and less than FACE_FLAT of that (in second moments) across it
 FACE_SPREAD_M, FACE_FLAT = 0.01, 0.05
@@ -119,9 +122,10 @@ def grasp_radius(label: str) -> float:
 
 class Scene:
     def __init__(self, keypoints: Sequence[Keypoint], front: Sequence[float] = FRONT,
-                 ahead: Sequence[float] = AHEAD) -> None:
+                 ahead: Sequence[float] = AHEAD, pad_below: float | None = None) -> None:
         self.kps = list(keypoints)
         self.dirs = directions(front, ahead)
+        self.pad_below = pad_below  # the robot's finger pads under its tool centre (metres)
 
     def labels(self) -> str:
         return ", ".join(repr(k.label) for k in self.kps)
@@ -295,6 +299,18 @@ class Scene:
         if not tops:
             return None
         return max(tops) + CLEAR_M + self.half_height(obj)
+
+    def shut_height(self, obj: Keypoint, most: float) -> float:
+        """How far over or under its keypoint (metres) the hand may shut on a narrow object:
+        `most`, or, where the robot's pads are known (`pad_below`), at most so high that their
+        lower edge comes PAD_OVERLAP_M under the object's top (and at least `pad_below`): the
+        pads then close on its side, not over its top. LIBERO's cream cheese is 1.8 cm tall; the
+        hand shut 1.0-1.3 cm over its centre, the pads met 3 mm of it, and it closed on nothing
+        three times (goal, `position`, dev seed 1020)."""
+        if self.pad_below is None:
+            return most
+        return min(most, max(self.pad_below,
+                             self.half_height(obj) - PAD_OVERLAP_M + self.pad_below))
 
     def grasp_raise(self, obj: Keypoint) -> float:
         """How far over its keypoint (metres) a narrow object is grasped: TOP_M below its top,
