@@ -285,7 +285,7 @@ def test_a_cabinet_s_drawers_and_handles_and_a_stove_s_knob_are_labelled_parts()
 
 
 def test_the_closing_axis_is_the_robot_s_own(env):
-    from vls.envs.libero.experts import Scene
+    from vls.envs.libero.scene import Scene
     from vls.envs.suites import get_suite
 
     env.reset(seed=1020)

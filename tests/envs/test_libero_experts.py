@@ -7,7 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from vls.envs.libero.experts import RIM_SLIDES, Expert, Scene
+from vls.envs.libero.experts import RIM_SLIDES, Expert
+from vls.envs.libero.scene import Scene
 
 BOWL = '<body name="bowl" pos="0 0 0.925"><geom type="cylinder" size="0.054 0.025"/></body>'
 
