@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from vls.envs.libero.experts import RIM_SLIDES, Expert
+from vls.envs.libero.experts import RIM_SLIDES, Expert, _rz
 from vls.envs.libero.scene import Scene
 
 BOWL = '<body name="bowl" pos="0 0 0.925"><geom type="cylinder" size="0.054 0.025"/></body>'
@@ -198,3 +198,21 @@ def test_the_hand_touches_only_what_its_geoms_are_in_contact_with():
         mujoco.mj_forward(m, d)
         raw = SimpleNamespace(objects_dict={}, fixtures_dict={}, robots=[None])
         assert Scene(SimpleNamespace(model=m, data=d, raw=raw)).hand_touches() == touching
+
+
+def test_a_drawer_handle_too_low_for_the_level_hand_is_worked_with_pitched_fingers():
+    # a cabinet standing on the table at 0.90 m (libero-goal's): its bottom drawer's bar at
+    # 0.946 m, where the level hand's body (10 cm under the grip site) would go 5 cm into the
+    # table; the middle drawer's at 0.996 m, where it clears the table by 4 mm
+    cabinet = ((0.0, -0.26, 1.05), (0.11, 0.09, 0.15))
+    ex = expert({"cabinet": cabinet})
+    assert ex._too_low(np.array([0.03, -0.15, 0.946]), "cabinet")
+    assert not ex._too_low(np.array([0.03, -0.15, 0.996]), "cabinet")
+    # pitched: fingers 55 degrees from straight down towards the cabinet (the drawer comes out
+    # along +y), closing along the bar (x)
+    ex.pointing_down, ex.closing0, ex.yaw = np.diag([1.0, -1.0, -1.0]), np.array([0.0, 1.0]), 0.0
+    fingers = ex._pitched(np.array([0.0, 1.0]))
+    pitch = np.radians(55.0)
+    assert fingers == pytest.approx([0.0, -np.sin(pitch), -np.cos(pitch)])
+    closing = _rz(ex.yaw)[:2, :2] @ ex.closing0
+    assert abs(closing[0]) == pytest.approx(1.0)

@@ -48,6 +48,15 @@ LEAN_RAD = np.radians(25.0)
 # within 5 cm of something whose top stands less than 1 cm under that body (libero-goal's
 # middle drawer, seeds 35 and 38: it swept the bowl in front of the cabinet under link 6)
 LEVEL_BODY_M = 0.10
+# ... so a handle lower than that over what the cabinet stands on (with 2 cm to spare) cannot
+# be taken level: libero-goal's bottom drawer (LIBERO-PRO's `task` goal), its bar 3.8 cm over
+# the table and the middle drawer's handle 5 cm above it, the pointing-down hand's body resting
+# on that. It is dragged open instead: the closed fingers pitched PITCH_RAD towards the
+# cabinet, fingertips pressed PRESS_M into the bar's top near its back edge, and the hand
+# pulled LEAD_M ahead of itself at full speed, friction taking the drawer along (seeds 10-12:
+# open to its stop in 40 steps; a slow pull stuck)
+PITCH_RAD, PRESS_M, LEAD_M = np.radians(55.0), 0.03, 0.05
+TIP_M = 0.009  # the fingertips lie this far beyond the grip site along the fingers
 # `Expert.move(integral=True)`: the error's running sum, this fraction of it a step, capped,
 # summed while the hand moves less than STALL_M (metres) a step
 KI, I_MAX, STALL_M = 0.1, 0.03, 0.002
@@ -585,7 +594,8 @@ class Expert:
 
     def close(self, target: str) -> Iterator[np.ndarray]:
         """Close a drawer (a region on a sliding joint) by pushing its handle in with the
-        fingers closed and the hand level, or a hinged door (an object's joint) by sweeping the
+        fingers closed and the hand level (pitched, `_push_shut`, for a handle too low over the
+        table for the level hand's body), or a hinged door (an object's joint) by sweeping the
         fingers round its hinge against the door's far edge."""
         s = self.scene
         raw = self.env.raw
@@ -609,6 +619,9 @@ class Expert:
             out /= np.linalg.norm(out)
             handle = s.d.geom_xpos[gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2]
                                                       for g in gs]))]].copy()
+            if self._too_low(handle, owner):
+                yield from self._push_shut(handle, out, abs(q - closed) + 0.01)
+                return
             self.down, self.yaw, self.grip = self._level(out), 0.0, CLOSE
             yield from self.move(handle + 0.12 * out, budget=120, tol=0.01)
             yield from self.move(handle + 0.02 * out, speed=0.5, tol=0.008, budget=40)
@@ -634,7 +647,8 @@ class Expert:
 
     def open_drawer(self, region: str) -> Iterator[np.ndarray]:
         """Grasp the drawer's handle bar with the hand level (fingers closing vertically) and
-        pull it out along its joint."""
+        pull it out along its joint; a handle too low over the table for the level hand's body
+        is dragged instead (`_drag_open`)."""
         s = self.scene
         (jname,) = self.env.raw.object_sites_dict[region].joints
         j = s.m.joint(jname)
@@ -649,6 +663,9 @@ class Expert:
         gs = [g for g in range(s.m.ngeom) if s.m.geom_bodyid[g] == bid and s.m.geom_group[g] == 0]
         handle = s.d.geom_xpos[gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2]
                                                   for g in gs]))]].copy()
+        if self._too_low(handle, parent):
+            yield from self._drag_open(gs, handle, out, j, abs(opened - q) + 0.005)
+            return
         self.down, self.yaw, self.grip = self._level(out), 0.0, OPEN
         far = handle + 0.08 * out
         here = s.hand()
@@ -669,6 +686,69 @@ class Expert:
         top = float(s.box(parent)[1][2])
         yield from self.move(np.array([*s.hand()[:2], max(s.hand()[2], top) + 0.10]),
                              tol=0.02, budget=40)
+        yield from self._point_down()
+        self.after_fixture = True
+
+    def _too_low(self, handle: np.ndarray, cabinet: str) -> bool:
+        """Whether the level hand's body (LEVEL_BODY_M under its grip site) at `handle` would
+        go within 2 cm of, or under, what `cabinet` stands on (its lowest point)."""
+        return bool(handle[2] - LEVEL_BODY_M < self.scene.box(cabinet)[0][2] - 0.02)
+
+    def _pitched(self, out: np.ndarray) -> np.ndarray:
+        """Point the closed fingers PITCH_RAD from straight down towards a drawer that comes
+        out along `out` (xy), closing along its handle's bar; returns the fingers' direction."""
+        self.down, self.grip = self.pointing_down, CLOSE
+        self.yaw = self._yaw_for(np.array([-out[1], out[0]]))
+        self.lean = _rotation(np.cross([out[0], out[1], 0.0], [0.0, 0.0, 1.0]), -PITCH_RAD)
+        return self.lean @ np.array([0.0, 0.0, -1.0])
+
+    def _push_shut(self, handle: np.ndarray, out: np.ndarray, distance: float
+                   ) -> Iterator[np.ndarray]:
+        """Push a low drawer `distance` metres shut, the pitched fingertips (`_pitched`) on the
+        front of its handle's bar: a level hand's body would go into the table, and an
+        upright one's would meet the handle above it as the drawer goes in."""
+        s = self.scene
+        fingers = self._pitched(out)
+        out3 = np.array([out[0], out[1], 0.0])
+        site = handle + 0.02 * out3 - TIP_M * fingers
+        yield from self.move(site - 0.10 * fingers + [0, 0, 0.05], budget=100, tol=0.01)
+        yield from self.move(site, speed=0.5, tol=0.006, budget=50)
+        yield from self.move(site - (distance + 0.02) * out3, speed=0.5, budget=80)
+        yield from self.move(s.hand() + 0.06 * out3 + [0, 0, 0.08], budget=30)
+        self.lean = None
+        yield from self._point_down()
+
+    def _drag_open(self, gs: list[int], handle: np.ndarray, out: np.ndarray, joint: Any,
+                   distance: float) -> Iterator[np.ndarray]:
+        """Drag a low drawer open by friction (PITCH_RAD, PRESS_M, LEAD_M): closed fingers
+        pitched towards the cabinet, pressed into the top of the handle's bar `distance`
+        metres along `out`. `gs`: the drawer's geoms; `handle`: its bar's centre."""
+        s = self.scene
+        bar = gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2] for g in gs]))]
+        lo, hi = bounding_box(s.m, s.d, [bar])
+        out3 = np.array([out[0], out[1], 0.0])
+        along = np.array([-out[1], out[0]])
+        fingers = self._pitched(out)  # down and into the cabinet
+        depth = float(np.abs(hi[:2] - lo[:2]) @ np.abs(out[:2]))
+        tips = np.array([*(handle[:2] - (0.5 * depth - 0.004) * out[:2]), hi[2] + 0.002])
+        site = tips - TIP_M * fingers
+        yield from self.move(site - 0.10 * fingers + 0.05 * out3 + [0, 0, 0.05], budget=100,
+                             tol=0.01)
+        yield from self.move(site - 0.05 * fingers, speed=0.6, tol=0.008, budget=60)
+        yield from self.move(site, speed=0.3, tol=0.004, budget=40)
+        yield from self.move(site - [0, 0, PRESS_M], speed=0.3, tol=0.003, budget=20)
+        adr = s.m.jnt_qposadr[joint.id]
+        start = float(s.d.qpos[adr])
+        for _ in range(30):
+            if abs(float(s.d.qpos[adr]) - start) >= distance:
+                break
+            h = s.hand()
+            across = float((handle[:2] - h[:2]) @ along)  # stay over the bar's middle
+            ahead = h[:2] + LEAD_M * out[:2] + across * along
+            yield from self.move(np.array([*ahead, site[2] - PRESS_M]), speed=1.0, tol=0.001,
+                                 budget=3)
+        yield from self.move(s.hand() + 0.05 * out3 + [0, 0, 0.10], budget=40, tol=0.02)
+        self.lean = None
         yield from self._point_down()
         self.after_fixture = True
 
