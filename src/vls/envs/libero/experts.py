@@ -664,7 +664,8 @@ class Expert:
         handle = s.d.geom_xpos[gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2]
                                                   for g in gs]))]].copy()
         if self._too_low(handle, parent):
-            yield from self._drag_open(gs, handle, out, j, abs(opened - q) + 0.005)
+            bar = gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2] for g in gs]))]
+            yield from self._drag_open(bar, out, j, abs(opened - q) + 0.005)
             return
         self.down, self.yaw, self.grip = self._level(out), 0.0, OPEN
         far = handle + 0.08 * out
@@ -718,13 +719,13 @@ class Expert:
         self.lean = None
         yield from self._point_down()
 
-    def _drag_open(self, gs: list[int], handle: np.ndarray, out: np.ndarray, joint: Any,
-                   distance: float) -> Iterator[np.ndarray]:
+    def _drag_open(self, bar: int, out: np.ndarray, joint: Any, distance: float
+                   ) -> Iterator[np.ndarray]:
         """Drag a low drawer open by friction (PITCH_RAD, PRESS_M, LEAD_M): closed fingers
-        pitched towards the cabinet, pressed into the top of the handle's bar `distance`
-        metres along `out`. `gs`: the drawer's geoms; `handle`: its bar's centre."""
+        pitched towards the cabinet, pressed into the top of its handle's bar (geom `bar`),
+        pulled `distance` metres along `out`."""
         s = self.scene
-        bar = gs[int(np.argmax([s.d.geom_xpos[g][:2] @ out[:2] for g in gs]))]
+        handle = s.d.geom_xpos[bar].copy()
         lo, hi = bounding_box(s.m, s.d, [bar])
         out3 = np.array([out[0], out[1], 0.0])
         along = np.array([-out[1], out[0]])
