@@ -26,6 +26,7 @@ from vls.rewards.scene import (
     CLEAR_M,
     FRONT,
     GAP_M,
+    SHUT_M,
     SIDE_M,
     CompileError,
     Scene,
@@ -91,10 +92,6 @@ CEILING_M = 0.20
 # (the middle of the bar the views show), so the fingertips, which hang below the tool centre,
 # clear the knob's hub: at the keypoint's height the hand stuck 6 cm out (dev seed 1020)
 KNOB_M, TURN_RAD, KNOB_LIFT_M = 0.03, 1.0, 0.01
-# A narrow object (one the open hand spans) is grasped where the hand is within SHUT_M (metres,
-# horizontally and in height) of its keypoint: about half a finger pad's length, and the
-# distance within which the fingers may start to close (`gripper_open_until_near`'s default)
-SHUT_M = 0.02
 # A drawer opened by its handle for something to go in is pulled OPEN_M (metres) out: about a
 # bowl's width (12-15 cm across in the views), so that one fits in. One opened for its own sake
 # is pulled to its stop: towards OPEN_FULL_M out, farther than a drawer of the cabinets in the
@@ -219,7 +216,7 @@ def _pick_place(scene: Scene, o: Keypoint, goal: Target, axis: Sequence[float] |
         lift, floor = f"max({lift}, {clear:.3f})", f"max({floor}, {clear:.3f})"
         ceiling = max(ceiling, clear - goal.xyz[2] + HOVER_M)
     return [_grasp(obj, grasp_radius(o.label), axis, scene.grasp_raise(o),
-                   shut=scene.shut_height(o, SHUT_M)),
+                   shut=scene.shut_height(o)),
             # up first, clear of what stands between (the hand dragged the bowl along the
             # table to the plate and lost it on the way: LIBERO dev seed 1021), and clear
             # of where the object starts (its grounded height now, a literal: the tracked
@@ -331,7 +328,7 @@ def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
         # Meta-World's push expert do (a "get behind, then push" program pulled the hand away
         # from the policy's own grasp: 0 / 10 under `position`)
         return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o),
-                       shut=scene.shut_height(o, SHUT_M)),
+                       shut=scene.shut_height(o)),
                 _Stage("push", f"soft_and(reach(traj, {target.expr}, scale=0.04), "
                                "gripper_held_closed(grip))")]
 
@@ -366,7 +363,7 @@ def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
     if m:
         o = scene.resolve(m["obj"])
         return [_grasp(kp.format(o.id), raise_by=scene.grasp_raise(o),
-                       shut=scene.shut_height(o, SHUT_M)),
+                       shut=scene.shut_height(o)),
                 _Stage("lift", f"soft_and(reach(traj, {kp.format(o.id)} + {_vec((0, 0, 0.10))}), "
                                "gripper_held_closed(grip))")]
 

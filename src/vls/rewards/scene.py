@@ -32,6 +32,10 @@ WIDE = {"bowl": 0.06, "plate": 0.09}
 # A tall object is grasped with the finger pads (about 2 cm long) TOP_M (metres) below its
 # visible top: on its upper part with a centimetre and a half to spare, the palm clear of the top
 TOP_M = 0.025
+# A narrow object (one the open hand spans) is grasped where the hand is within SHUT_M (metres,
+# horizontally and in height) of its keypoint: about half a finger pad's length, and the
+# distance within which the fingers may start to close (`gripper_open_until_near`'s default)
+SHUT_M = 0.02
 # ... and a flat one where the pads' lower edge comes PAD_OVERLAP_M (metres) under its top: a
 # pad on its top edge alone slips off
 PAD_OVERLAP_M = 0.008
@@ -300,16 +304,16 @@ class Scene:
             return None
         return max(tops) + CLEAR_M + self.half_height(obj)
 
-    def shut_height(self, obj: Keypoint, most: float) -> float:
+    def shut_height(self, obj: Keypoint) -> float:
         """How far over or under its keypoint (metres) the hand may shut on a narrow object:
-        `most`, or, where the robot's pads are known (`pad_below`), at most so high that their
+        SHUT_M, or, where the robot's pads are known (`pad_below`), at most so high that their
         lower edge comes PAD_OVERLAP_M under the object's top (and at least `pad_below`): the
         pads then close on its side, not over its top. LIBERO's cream cheese is 1.8 cm tall; the
         hand shut 1.0-1.3 cm over its centre, the pads met 3 mm of it, and it closed on nothing
         three times (goal, `position`, dev seed 1020)."""
         if self.pad_below is None:
-            return most
-        return min(most, max(self.pad_below,
+            return SHUT_M
+        return min(SHUT_M, max(self.pad_below,
                              self.half_height(obj) - PAD_OVERLAP_M + self.pad_below))
 
     def grasp_raise(self, obj: Keypoint) -> float:
