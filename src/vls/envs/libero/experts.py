@@ -56,7 +56,10 @@ LEVEL_BODY_M = 0.10
 # pulled LEAD_M ahead of itself at full speed, friction taking the drawer along (seeds 10-12:
 # open to its stop in 40 steps; a slow pull stuck)
 PITCH_RAD, PRESS_M, LEAD_M = np.radians(55.0), 0.03, 0.05
-TIP_M = 0.009  # the fingertips lie this far beyond the grip site along the fingers
+# the fingertips lie this far beyond the grip site along the fingers (the finger collision
+# meshes, measured in the site's frame); FINGER_DOWN_M above is the grasps' older, rounder
+# figure for the same reach, kept for the grasp heights it sets
+TIP_M = 0.009
 # `Expert.move(integral=True)`: the error's running sum, this fraction of it a step, capped,
 # summed while the hand moves less than STALL_M (metres) a step
 KI, I_MAX, STALL_M = 0.1, 0.03, 0.002
