@@ -169,6 +169,52 @@ def test_move_gain_raises_the_ceiling_of_the_stages_that_move_what_is_held(ckpt)
         ControllerConfig(move_gain=-1.0)
 
 
+def test_min_progress_makes_a_creeping_stage_stall_and_strengthen_its_guidance(ckpt):
+    """`min_progress`: every stage's trigger counts a rise only past that margin, so a reward
+    creeping up by 0.01 a chunk stalls after `patience` chunks and the manager's retry raises
+    lambda; without it the same rewards are new bests and lambda follows the schedule."""
+    pts = _Points()
+    program = compile_instruction("lift the red cube", pts.table())
+
+    def run(config):
+        c = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt),
+                          config)
+        c.begin(program, pts)
+        c._apply(Event.CLOSED, 0.5)  # to the lift, whose trigger is new
+        events = []
+        for r in (0.10, 0.11, 0.12, 0.13):
+            c.strength.update(r)
+            e = c.trigger.update(r)
+            events.append(e)
+            if e is not None:
+                c._apply(e, r)
+        return events, c
+
+    creep, c = run(ControllerConfig(lambda_max=8.0, patience=3, min_progress=0.05))
+    assert c.trigger.min_gain == 0.05 and creep == [None, None, None, Event.STALL]
+    assert c.strength.boost == 1.5
+    plain, p = run(ControllerConfig(lambda_max=8.0, patience=3))
+    assert plain == [None] * 4 and p.strength.boost == 1.0
+    with pytest.raises(ValueError, match="min_progress"):
+        ControllerConfig(min_progress=1.0)
+
+
+def test_a_suite_s_min_progress_reaches_every_steered_method(monkeypatch):
+    """No suite sets `min_progress` (a dev knob: `trace_episode.py --set min_progress=0.05`);
+    where one does, `for_suite` hands it to the controller as it does `patience`."""
+    import dataclasses
+
+    import vls.envs.suites as suites
+    from vls.evaluation.methods import for_suite, get_method
+
+    original = suites.get_suite
+    assert original("tabletop").min_progress is None
+    monkeypatch.setattr(suites, "get_suite",
+                        lambda n: dataclasses.replace(original(n), min_progress=0.05))
+    assert for_suite(get_method("vls"), "tabletop").controller.min_progress == 0.05
+    assert for_suite(get_method("no-prior"), "tabletop").controller.min_progress == 0.05
+
+
 def test_finger_signal_grasps_and_drops(ckpt):
     """With the state's finger joints named, a close is a grasp only if the fingers stopped
     apart (something is between them), and the fingers shutting while closed is a drop."""

@@ -127,6 +127,24 @@ def test_stall_fires_in_the_band_and_while_a_satisfied_stage_waits_for_its_gripp
         None, None, None, None, Event.STALL]
 
 
+def test_a_reward_creeping_up_by_less_than_min_gain_stalls_as_a_flat_one_does():
+    """The carry of the bowl to the stove (LIBERO goal, `position`, dev seed 1020) rose by
+    0.01-0.03 a chunk for 18 chunks, every one a new best, so nothing fired and lambda stayed
+    at 5-6 while the hand crept 1-3 cm a chunk. With `min_gain` a rise counts only when it
+    clears the last best by that much."""
+    creep = (0.16, 0.18, 0.19, 0.21, 0.24, 0.25, 0.26, 0.28)
+    plain = SchmittTrigger(0.8, 0.6, patience=3)
+    assert [plain.update(r) for r in creep] == [None] * 8
+    for kind in (SchmittTrigger, ThresholdTrigger):
+        trig = kind(0.8, 0.6, patience=3, min_gain=0.05)
+        assert [trig.update(r) for r in creep] == [
+            None, None, None, Event.STALL, None, None, None, Event.STALL]
+    fast = SchmittTrigger(0.8, 0.6, patience=3, min_gain=0.05)
+    assert [fast.update(r) for r in (0.1, 0.2, 0.3, 0.4)] == [None] * 4
+    with pytest.raises(ValueError, match="min_gain"):
+        SchmittTrigger(0.8, 0.6, min_gain=1.0)
+
+
 def _program(grippers):
     return RewardProgram("t", [Keypoint(0, "cube", (0.0, 0.6, 0.02))],
                          [Stage(f"s{i}", "", gripper=g) for i, g in enumerate(grippers)])

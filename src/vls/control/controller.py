@@ -53,6 +53,9 @@ class ControllerConfig:
     retry_gain: float = 1.5  # a "retry" multiplies lambda_max by this ...
     max_boost: float = 4.0  # ... up to this factor
     patience: int = 6  # chunks low and not improving -> STALL
+    # the least rise of the stage's reward over its best that counts as improving (0: any);
+    # a reward creeping up by less in `patience` chunks is a STALL, and guidance strengthens
+    min_progress: float = 0.0
     steer_eta: float = 0.5  # sampler noise for steered sampling (FK needs a stochastic sampler)
     grasp_distance: float = 0.04  # m: a close counts as a grasp of a keypoint this near the hand
     grasp_settle: int = 8  # steps the close must be held before it counts (the fingers' travel)
@@ -80,10 +83,12 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         for k in ("lambda_max", "move_gain", "retry_gain", "max_boost", "grasp_distance",
-                  "drop_distance", "base_floor", "hold_gap", "follow_m"):
+                  "drop_distance", "base_floor", "hold_gap", "follow_m", "min_progress"):
             v = getattr(self, k)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be a finite number >= 0, got {v!r}")
+        if self.min_progress >= 1.0:
+            raise ValueError(f"min_progress must be below 1, got {self.min_progress!r}")
         if not 0.0 <= self.steer_eta <= 1.0:
             raise ValueError("steer_eta must be in [0, 1]")
         if self.reward_steps is not None and (not isinstance(self.reward_steps, int)
@@ -146,7 +151,7 @@ class VLSController(PolicyRunner):
     def _trigger(self) -> SchmittTrigger | ThresholdTrigger:
         st = self.program.stages[self.stage]
         kind = SchmittTrigger if self.config.schmitt else ThresholdTrigger
-        return kind(st.advance, st.reinforce, self.config.patience)
+        return kind(st.advance, st.reinforce, self.config.patience, self.config.min_progress)
 
     def act(self, state: np.ndarray) -> np.ndarray:
         if self.program is None:

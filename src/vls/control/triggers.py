@@ -33,12 +33,21 @@ class Event(StrEnum):
 
 
 class SchmittTrigger:
-    def __init__(self, high: float, low: float, patience: int = 6) -> None:
+    """Hysteresis on the stage's reward, and STALL after `patience` chunks without a new best.
+
+    A new best is a reward more than `min_gain` over the last best: a stage whose reward
+    creeps up by less than that over `patience` chunks stalls as one that does not rise
+    (0: any rise counts)."""
+
+    def __init__(self, high: float, low: float, patience: int = 6, min_gain: float = 0.0
+                 ) -> None:
         if not 0.0 <= low <= high <= 1.0:
             raise ValueError(f"thresholds need 0 <= low <= high <= 1, got {low}, {high}")
         if patience < 1:
             raise ValueError("patience must be >= 1")
-        self.high, self.low, self.patience = high, low, patience
+        if not 0.0 <= min_gain < 1.0:
+            raise ValueError(f"min_gain must be in [0, 1), got {min_gain!r}")
+        self.high, self.low, self.patience, self.min_gain = high, low, patience, min_gain
         self.state = False  # output: high
         self.best = float("-inf")
         self.waiting = 0
@@ -52,7 +61,7 @@ class SchmittTrigger:
             self.state, self.waiting = False, 0
             self.best = reward
             return Event.REINFORCE
-        if reward > self.best:
+        if reward > self.best + self.min_gain:
             self.best, self.waiting = reward, 0
             return None
         self.waiting += 1
@@ -65,8 +74,9 @@ class SchmittTrigger:
 class ThresholdTrigger(SchmittTrigger):
     """No hysteresis: one threshold, `high`, both ways (`low` is ignored); the same events."""
 
-    def __init__(self, high: float, low: float, patience: int = 6) -> None:
-        super().__init__(high, high, patience)
+    def __init__(self, high: float, low: float, patience: int = 6, min_gain: float = 0.0
+                 ) -> None:
+        super().__init__(high, high, patience, min_gain)
 
     def update(self, reward: float) -> Event | None:
         if self.state and reward <= self.high:  # falls back through the one threshold

@@ -42,6 +42,9 @@ class Suite:
     # chunks without a new best before a stage is retried with stronger guidance
     # (ControllerConfig.patience; None: 6)
     patience: int | None = None
+    # the least rise of a stage's reward that counts as a new best for that
+    # (ControllerConfig.min_progress; None: 0, any rise)
+    min_progress: float | None = None
     # the steering's gradient normalisation (SteeringConfig.grad_norm; None: the preset's)
     grad_norm: str | None = None
     # the gripper channel's guidance gain (SteeringConfig.grip_gain; None: the preset's, 1)

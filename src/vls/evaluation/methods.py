@@ -68,15 +68,15 @@ def for_suite(method: Method, suite_name: str) -> Method:
     """The method with its controller's gripper events set for the suite's robot (its finger
     joints, how near the hand a held object's keypoint is) and the suite's guidance ceiling and
     gradient normalisation (`Suite.lambda_max`, `Suite.grad_norm`, and `base_floor`, `patience`,
-    `grip_gain`, `reward_steps`: every gradient-steered method
-    of the suite gets the same); other suites keep the defaults."""
+    `min_progress`, `grip_gain`, `reward_steps`: every gradient-steered method of the suite
+    gets the same); other suites keep the defaults."""
     from dataclasses import replace
 
     from vls.envs.suites import get_suite
 
     suite = get_suite(suite_name)
     fields = ("finger_gap", "grasp_distance", "drop_distance", "hold_gap", "lambda_max",
-              "move_gain", "reward_steps", "base_floor", "patience")
+              "move_gain", "reward_steps", "base_floor", "patience", "min_progress")
     changes = {k: getattr(suite, k) for k in fields if getattr(suite, k) is not None}
     if changes:
         method = replace(method, controller=replace(method.controller, **changes))
