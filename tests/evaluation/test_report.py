@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from vls.evaluation.harness import code_version
-from vls.evaluation.report import mcnemar, paired, provenance, write_report
+from vls.evaluation.report import label_sources, mcnemar, paired, provenance, write_report
 
 
 def test_exact_mcnemar_golden_numbers():
@@ -46,6 +46,23 @@ def test_report_has_paired_tests_and_flags_mixed_commits(tmp_path):
     labelled += [dict(_rec("no-prior", "t", 0, True), keypoint_source="grounding")]
     assert provenance(labelled)[-1] == ("Keypoints: grounded from RGB-D for no-prior; oracle "
                                         "(exact simulator state) for vls.")
+
+
+def test_oracle_rows_of_a_grounded_method_are_their_own_paired_row(tmp_path):
+    """A table joined with its oracle rows (the same method from exact state): the oracle
+    episodes are "vls (oracle)", paired with the grounded vls by task and seed; a method that
+    ran from one source only keeps its name."""
+    import json
+
+    recs = [dict(_rec("vls", "t", s, s < 2), keypoint_source="grounding") for s in range(4)]
+    recs += [dict(_rec("vls", "t", s, True), keypoint_source="oracle") for s in range(4)]
+    recs += [dict(_rec("dynaguide", "t", s, False), keypoint_source="oracle") for s in range(4)]
+    named = label_sources(recs)
+    assert sorted({r["method"] for r in named}) == ["dynaguide", "vls", "vls (oracle)"]
+    assert paired(named, "vls (oracle)", "vls") == (4, 2, 0, 0.5)
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    text = write_report(tmp_path, figures=False).read_text()
+    assert "| vls (oracle) | 100% (4/4" in text and "| vls | 50% (2/4" in text
 
 
 def test_records_name_the_commit_they_ran_on():

@@ -66,6 +66,18 @@ def provenance(records: list[dict]) -> list[str]:
     return lines
 
 
+def label_sources(records: list[dict]) -> list[dict]:
+    """The records with a method that ran from both grounded and oracle keypoints told apart:
+    its oracle episodes become "<method> (oracle)" rows beside the grounded ones, paired with
+    them like any other method (a folder that joins a table with its oracle rows)."""
+    sources: dict[str, set[str]] = defaultdict(set)
+    for r in records:
+        sources[r["method"]].add(r.get("keypoint_source", "unrecorded"))
+    return [dict(r, method=f"{r['method']} (oracle)")
+            if len(sources[r["method"]]) > 1 and r.get("keypoint_source") == "oracle" else r
+            for r in records]
+
+
 def _order(methods: set[str]) -> list[str]:
     sweep = sorted((m for m in methods if re.fullmatch(r"vls-p\d+", m)),
                    key=lambda m: int(m[5:]))
@@ -92,7 +104,7 @@ def _plt():
 
 def write_report(run_dir: str | Path, figures: bool = True) -> Path:
     run_dir = Path(run_dir)
-    records = read_records(run_dir / "episodes.jsonl")
+    records = label_sources(read_records(run_dir / "episodes.jsonl"))
     if not records:
         raise FileNotFoundError(f"{run_dir}/episodes.jsonl holds no episodes")
     by_ood: dict[str, list[dict]] = defaultdict(list)
