@@ -1,12 +1,12 @@
 """How often the finger-signal grasp detector agrees with a privileged oracle (issue 20).
 
-Usage: .venv/bin/python benchmarks/gripper_events.py DEMO_DIR [DEMO_DIR ...] [--json]
+Usage: .venv/bin/python benchmarks/gripper_events.py DEMO_DIR [DEMO_DIR ...] [--suite S] [--json]
 
-Replays recorded LIBERO demonstrations (`vls collect` HDF5: per step the state before the action,
-and the action) through the controller's own event logic (`VLSController._execution_events`,
-fed 8 executed actions at a time as in an episode, the objects' positions as its keypoints) with
-the suite's settings, and judges each close it reports or rejects against what the simulator
-state says afterwards:
+Replays recorded LIBERO (or, with `--suite metaworld`, Meta-World) demonstrations (`vls collect`
+HDF5: per step the state before the action, and the action) through the controller's own event
+logic (`VLSController._execution_events`, fed 8 executed actions at a time as in an episode, the
+objects' positions as its keypoints) with the suite's settings, and judges each close it reports
+or rejects against what the simulator state says afterwards:
 
 - the detector (what a robot has): a close held `grasp_settle` steps with the Panda's fingers
   stopped more than `hold_gap` apart is a grasp (`ControllerConfig.finger_gap`);
@@ -18,7 +18,9 @@ The distance rule it replaced (a close within 4 cm of a keypoint) is judged the 
 A close counts once, when judged. Reported: the confusion matrix and the agreement, per folder.
 Object positions are read from the state vector's layout (`LiberoEnv.state_fields`: 16
 proprioceptive numbers, then position (3) and quaternion (4) per movable object, then one number
-per fixture joint), so no simulator is needed.
+per fixture joint), so no simulator is needed. Meta-World's 39 numbers: the hand (3, 4.5 cm
+over the fingertips), the fingers' opening (1), then two objects' position (3) and quaternion
+(4) (a drawer's or a door's handle moves with its joint), the previous frame's 18, the goal (3).
 """
 
 from __future__ import annotations
@@ -37,8 +39,14 @@ JOINT = 0.02  # a drawer's metres or a knob's / door's radians (0.02 rad = 1.1 d
 WINDOW = 40
 
 
+MW_STATE = 39  # Meta-World's state vector (above)
+
+
 def object_positions(states: np.ndarray) -> np.ndarray:
-    """`[N, K, 3]` each movable object's position (K = (S - 16) // 7; fixture joints after)."""
+    """`[N, K, 3]` each movable object's position (LIBERO: K = (S - 16) // 7, fixture joints
+    after; Meta-World: its two object slots)."""
+    if states.shape[1] == MW_STATE:
+        return np.stack([states[:, 4:7], states[:, 11:14]], axis=1)
     k = (states.shape[1] - PROPRIO) // 7
     return np.stack([states[:, PROPRIO + 7 * i:PROPRIO + 7 * i + 3] for i in range(k)], axis=1)
 
@@ -49,6 +57,8 @@ def held(states: np.ndarray, t: int, stop: int) -> bool:
         return False
     pos = object_positions(states[t:stop + 1])
     moved = np.linalg.norm(pos - pos[0], axis=-1).max()
+    if states.shape[1] == MW_STATE:
+        return bool(moved >= MOVE_M)
     k = (states.shape[1] - PROPRIO) // 7
     joints = states[t:stop + 1, PROPRIO + 7 * k:]
     turned = np.abs(joints - joints[0]).max() if joints.shape[1] else 0.0
@@ -58,20 +68,25 @@ def held(states: np.ndarray, t: int, stop: int) -> bool:
 def detector(config) -> object:
     """The controller's event logic alone (`VLSController._execution_events`), without a policy."""
     from vls.control.controller import VLSController
+    from vls.rewards.program import RewardProgram, Stage
 
     c = VLSController.__new__(VLSController)
     c.config, c.grip_closed, c.held, c.closed_steps, c.close_pending = config, False, None, 0, False
     c.executed, c.state, c.closes_judged, c._last_seen = [], None, 0, None
+    # a grasp stage that reads no keypoint: a close grasps the nearest object (`_grasp_target`)
+    c.program, c.stage = RewardProgram("grasp", [], [Stage("grasp", "", gripper="close")]), 0
     return c
 
 
-def judge(states: np.ndarray, actions: np.ndarray, config, chunk: int = 8
-          ) -> list[tuple[bool, bool]]:
+def judge(states: np.ndarray, actions: np.ndarray, config, chunk: int = 8,
+          tcp: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> list[tuple[bool, bool]]:
     """`(detector says grasp, oracle says held)` for every close the detector judged in one
-    episode, fed `chunk` executed actions at a time as in an episode."""
+    episode, fed `chunk` executed actions at a time as in an episode; `tcp`: the fingertips'
+    offset from the state's hand (the suite's `tcp_offset`)."""
     import torch
 
     pos = object_positions(states)
+    hands = states[:, :3] + np.asarray(tcp)
     ctl = detector(config)
     rows = []
     for t in range(chunk, len(states), chunk):
@@ -79,7 +94,7 @@ def judge(states: np.ndarray, actions: np.ndarray, config, chunk: int = 8
         ctl.executed = list(actions[t - chunk:t])
         judged = ctl.closes_judged
         events = ctl._execution_events(torch.tensor(pos[t], dtype=torch.float32),
-                                       torch.tensor(states[t, :3], dtype=torch.float32))
+                                       torch.tensor(hands[t], dtype=torch.float32))
         if ctl.closes_judged == judged:
             continue  # no close was judged in this chunk
         closed_until = t
@@ -96,18 +111,22 @@ def main() -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("folders", nargs="+")
+    ap.add_argument("--suite", default="libero-spatial",
+                    help="whose settings: a LIBERO suite (every one has the same Panda and "
+                         "settings) or metaworld")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    suite = get_suite("libero-spatial")  # every LIBERO suite: the same Panda and settings
-    rules = {  # the suite's detector (fingers), its first threshold, the distance rule before
-        "fingers": ControllerConfig(finger_gap=suite.finger_gap, hold_gap=suite.hold_gap,
-                                    grasp_distance=suite.grasp_distance,
-                                    drop_distance=suite.drop_distance),
-        "fingers, 8 mm": ControllerConfig(finger_gap=suite.finger_gap,
-                                          grasp_distance=suite.grasp_distance,
-                                          drop_distance=suite.drop_distance),
-        "distance 4 cm": ControllerConfig(),
-    }
+    suite = get_suite(args.suite)
+    fingers = {k: getattr(suite, k) for k in ("finger_gap", "hold_gap", "grasp_distance",
+                                             "grasp_settle", "drop_distance")
+               if getattr(suite, k) is not None}
+    if "finger_gap" not in fingers:
+        raise SystemExit(f"{args.suite} reads no finger signal (Suite.finger_gap is None)")
+    rules = {"fingers": ControllerConfig(**fingers)}  # the suite's detector
+    if args.suite.startswith("libero-"):  # its first threshold
+        rules["fingers, 8 mm"] = ControllerConfig(**{k: v for k, v in fingers.items()
+                                                     if k != "hold_gap"})
+    rules["distance 4 cm"] = ControllerConfig()  # the rule before (the hand-keypoint distance)
     report = {}
     for folder in args.folders:
         episodes = [d for path in sorted(Path(folder).glob("*.hdf5"))
@@ -115,7 +134,8 @@ def main() -> int:
         for rule, cfg in rules.items():
             cm = {"tp": 0, "fp": 0, "fn": 0, "tn": 0}
             for d in episodes:
-                for det, lifted in judge(d.obs["state"], d.actions, cfg):
+                for det, lifted in judge(d.obs["state"], d.actions, cfg,
+                                         tcp=suite.tcp_offset):
                     cm[("t" if det == lifted else "f") + ("p" if det else "n")] += 1
             n = sum(cm.values())
             report[f"{folder} ({rule})"] = {

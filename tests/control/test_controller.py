@@ -258,8 +258,21 @@ def test_finger_signal_grasps_and_drops(ckpt):
     plain.state = state
     plain.executed = [np.array([0, 0, 0, -1.0])] + [close] * settle
     assert plain._execution_events(pts.positions(), near) == []
-    with pytest.raises(ValueError, match="finger_gap"):
-        replace(cfg, finger_gap=(7,))
+    # one index that is the opening itself (Meta-World's state[3], the fingers' distance apart
+    # over 0.1 m): a puck holds it at 0.39-0.47, an empty close shuts it to 0.26-0.30
+    one = VLSController(ckpt, preset("vls", particles=2), action_space("tabletop", ckpt),
+                        replace(cfg, finger_gap=(3,), hold_gap=0.34))
+    one.begin(program, pts)
+    one.state = state.copy()
+    one.state[3] = 0.28
+    one.executed = [np.array([0, 0, 0, -1.0])] + [close] * settle
+    assert one._execution_events(pts.positions(), near) == [] and one.held is None
+    one.state[3] = 0.45
+    one.executed = [np.array([0, 0, 0, -1.0])] + [close] * settle
+    assert one._execution_events(pts.positions(), near) == [Event.CLOSED] and one.held == 0
+    for bad in ((7, 8, 9), (), (-1,)):
+        with pytest.raises(ValueError, match="finger_gap"):
+            replace(cfg, finger_gap=bad)
     for field in ("follow_m", "hold_gap"):  # a config from a user's file: a clear error
         with pytest.raises(ValueError, match=field):
             replace(cfg, **{field: float("nan")})
@@ -331,6 +344,18 @@ def test_libero_methods_read_the_fingers():
     assert plain.steering.grip_gain == 1.0 and plain.controller.patience == 6
     assert for_suite(get_method("no-prior"), "libero-spatial").steering.grad_norm == "unit-dim"
     assert for_suite(get_method("vls"), "tabletop") == get_method("vls")
+
+
+def test_metaworld_methods_read_the_fingers_opening():
+    """Meta-World's state[3] is the fingers' opening (over 0.1 m): a puck holds it at 0.39-0.47,
+    an empty close shuts it to 0.26-0.30 (measured; vls.envs.suites)."""
+    pytest.importorskip("metaworld")
+    from vls.evaluation.methods import for_suite, get_method
+
+    c = for_suite(get_method("vls"), "metaworld").controller
+    assert c.finger_gap == (3,) and c.hold_gap == 0.34
+    assert c.grasp_settle == 20 and c.drop_distance == 0.14
+    assert for_suite(get_method("no-prior"), "metaworld").controller.finger_gap == (3,)
 
 
 def test_manager_queries_are_bounded(ckpt):

@@ -63,13 +63,15 @@ class ControllerConfig:
     max_queries: int = 16  # stage-manager queries per episode before the offline rules take over
     base_floor: float = 0.15  # floor of R_base in the adaptive schedule (adaptive.py)
     # The gripper's own signal, where the state has the finger joints (LIBERO's Panda: state
-    # indices 7, 8, metres): `finger_gap` = the two indices whose difference is the opening.
+    # indices 7, 8, metres): `finger_gap` = the two indices whose difference is the opening, or
+    # one index that is the opening itself (Meta-World's state[3]: the fingers' distance apart
+    # over 0.1 m, clipped to [0, 1]; `hold_gap` is then in the same units).
     # A close held `grasp_settle` steps with the fingers stopped more than `hold_gap` apart is
     # a grasp (an empty hand shuts to ~2 mm; a bowl's rim holds them ~2 cm apart), of the
     # keypoint within `grasp_distance` (`_grasp_target`); the fingers then shutting while
     # still closed is a drop. None: the hand-keypoint distance alone decides (the suites
     # without finger joints in their state).
-    finger_gap: tuple[int, int] | None = None
+    finger_gap: tuple[int, ...] | None = None
     hold_gap: float = 0.008  # m
     # The other signal a robot has of what it holds: the tracked keypoint moving with the hand.
     # While the hand moved at least `follow_m` since the last chunk and the held keypoint moved
@@ -96,9 +98,9 @@ class ControllerConfig:
             raise ValueError(f"reward_steps must be None or an int >= 1, got {self.reward_steps!r}")
         if self.patience < 1 or self.max_queries < 0 or self.grasp_settle < 1:
             raise ValueError("patience and grasp_settle must be >= 1 and max_queries >= 0")
-        if self.finger_gap is not None and (len(self.finger_gap) != 2 or not all(
+        if self.finger_gap is not None and (len(self.finger_gap) not in (1, 2) or not all(
                 isinstance(i, int) and i >= 0 for i in self.finger_gap)):
-            raise ValueError("finger_gap must be two state indices")
+            raise ValueError("finger_gap must be one or two state indices")
 
 
 class VLSController(PolicyRunner):
@@ -282,7 +284,9 @@ class VLSController(PolicyRunner):
         gap = self.config.finger_gap
         if gap is None or self.state is None:
             return None
-        return abs(float(self.state[gap[0]] - self.state[gap[1]])) > self.config.hold_gap
+        opening = (float(self.state[gap[0]]) if len(gap) == 1
+                   else abs(float(self.state[gap[0]] - self.state[gap[1]])))
+        return opening > self.config.hold_gap
 
     def _apply(self, event: Event, reward: float) -> None:
         ctx = StageContext(self.program, self.stage, self.chunk_index, reward, self.decisions)

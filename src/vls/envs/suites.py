@@ -28,8 +28,10 @@ class Suite:
     tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # the controller's gripper events (vls.control.controller.ControllerConfig): the state's
     # finger joints, and how near the hand a held keypoint is (None: the controller's default)
-    finger_gap: tuple[int, int] | None = None
+    finger_gap: tuple[int, ...] | None = None
     grasp_distance: float | None = None
+    # steps a close is held before it is judged (ControllerConfig.grasp_settle; None: 8)
+    grasp_settle: int | None = None
     drop_distance: float | None = None
     hold_gap: float | None = None
     # the guidance strength's ceiling (ControllerConfig.lambda_max; None: the default, 20)
@@ -93,10 +95,21 @@ def get_suite(name: str) -> Suite:
         from vls.envs.metaworld import OOD_KINDS, TASKS, MetaWorldEnv
 
         # state[:3] is the hand, 4.5 cm above the tcp (measured); bounds: Sawyer's mocap_low /
-        # high, the floor where the tcp stops when pressed down (3.3 cm, measured)
+        # high, the floor where the tcp stops when pressed down (3.3 cm, measured).
+        # Grasps from the gripper's own signal: state[3] is the fingers' distance apart over
+        # 0.1 m. The scripted experts' closes on the puck (pick-place, push, seeds 1000-1001)
+        # hold it at 0.386-0.47; an empty close shuts to 0.26-0.30 (2026-12-18): hold_gap
+        # 0.34. The fingers close at a speed set by the effort: an empty close passes 0.34
+        # after 13 steps at full effort and after 20 at 0.6 (0.315), so a close is judged after
+        # 20 (on dev seeds 1000-1011, pick-place and push: 17/24 at 20, 14/24 at 14, 11/24
+        # with the distance rule before). The grounded puck's keypoint, half hidden by the
+        # fingers, strays 5-10 cm from the hand that holds it, and the 8 cm rule saw it dropped
+        # after each of the ten grasps of dev seed 1000's pick-place: drop_distance 0.14, as
+        # on LIBERO; the fingers say the rest
         return Suite(name, TASKS, OOD_KINDS, MetaWorldEnv, eef_gain=0.72,
                      workspace=((-0.5, 0.4, 0.033), (0.5, 1.0, 0.455)),
-                     tcp_offset=(0.0, 0.0, -0.045), hook_front=True)
+                     tcp_offset=(0.0, 0.0, -0.045), hook_front=True,
+                     finger_gap=(3,), hold_gap=0.34, grasp_settle=20, drop_distance=0.14)
     if name.startswith("libero-") and name in SUITES:
         from functools import partial
 

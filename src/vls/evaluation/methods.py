@@ -75,8 +75,9 @@ def for_suite(method: Method, suite_name: str) -> Method:
     from vls.envs.suites import get_suite
 
     suite = get_suite(suite_name)
-    fields = ("finger_gap", "grasp_distance", "drop_distance", "hold_gap", "lambda_max",
-              "move_gain", "reward_steps", "base_floor", "patience", "min_progress")
+    fields = ("finger_gap", "grasp_distance", "grasp_settle", "drop_distance", "hold_gap",
+              "lambda_max", "move_gain", "reward_steps", "base_floor", "patience",
+              "min_progress")
     changes = {k: getattr(suite, k) for k in fields if getattr(suite, k) is not None}
     if changes:
         method = replace(method, controller=replace(method.controller, **changes))
