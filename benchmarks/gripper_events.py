@@ -106,8 +106,11 @@ def judge(states: np.ndarray, actions: np.ndarray, config, chunk: int = 8,
 
 
 def main() -> int:
+    from dataclasses import replace
+
     from vls.control.controller import ControllerConfig
     from vls.envs.suites import get_suite
+    from vls.evaluation.methods import for_suite, get_method
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("folders", nargs="+")
@@ -117,15 +120,13 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     suite = get_suite(args.suite)
-    fingers = {k: getattr(suite, k) for k in ("finger_gap", "hold_gap", "grasp_distance",
-                                             "grasp_settle", "drop_distance")
-               if getattr(suite, k) is not None}
-    if "finger_gap" not in fingers:
+    # the suite's detector: the controller every steered method of the suite runs with
+    fingers = for_suite(get_method("vls"), args.suite).controller
+    if fingers.finger_gap is None:
         raise SystemExit(f"{args.suite} reads no finger signal (Suite.finger_gap is None)")
-    rules = {"fingers": ControllerConfig(**fingers)}  # the suite's detector
-    if args.suite.startswith("libero-"):  # its first threshold
-        rules["fingers, 8 mm"] = ControllerConfig(**{k: v for k, v in fingers.items()
-                                                     if k != "hold_gap"})
+    rules = {"fingers": fingers}
+    if args.suite.startswith("libero-"):  # its first threshold (the controller's default)
+        rules["fingers, 8 mm"] = replace(fingers, hold_gap=ControllerConfig.hold_gap)
     rules["distance 4 cm"] = ControllerConfig()  # the rule before (the hand-keypoint distance)
     report = {}
     for folder in args.folders:
