@@ -354,7 +354,7 @@ def test_metaworld_methods_read_the_fingers_opening():
 
     c = for_suite(get_method("vls"), "metaworld").controller
     assert c.finger_gap == (3,) and c.hold_gap == 0.34
-    assert c.grasp_settle == 20 and c.drop_distance == 0.14
+    assert c.grasp_settle == 20 and c.drop_distance == 0.14 and c.reward_steps == 8
     assert for_suite(get_method("no-prior"), "metaworld").controller.finger_gap == (3,)
 
 

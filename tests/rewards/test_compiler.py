@@ -576,3 +576,24 @@ def test_a_hooked_handle_is_reached_at_its_front_bar_along_the_pull_where_the_su
 
     assert get_suite("metaworld").compiler_frame()["hook_front"] is True
     assert get_suite("tabletop").compiler_frame()["hook_front"] is False
+
+
+def test_a_door_is_pulled_by_its_tracked_handle_not_along_a_fixed_line():
+    handle = (0.05, 0.70, 0.15)  # Meta-World's door handle, grounded; the door swings to -x
+    kps = [Keypoint(0, "door handle", handle)]
+    program = compile_instruction("open the door", kps)
+    far = (handle[0] + 0.05, handle[1], handle[2])  # reached 5 cm behind it, against the pull
+    assert score(program, 0, path_to(far, start=(-0.25, 0.6, 0.25))) > 0.9
+    # the pull ends just beyond the handle, at its height: the hand that went 10 cm along -x
+    # and rose 8 cm off the handle (dev seed 1000) scores low, and it once scored 1
+    beyond = (handle[0] - 0.06, handle[1], handle[2])
+    assert score(program, 1, path_to(beyond, start=far)) > 0.9
+    rose_off = path_to((far[0] - 0.10, far[1], far[2] + 0.08), start=far)
+    assert score(program, 1, rose_off) < 0.3
+    # as the door swings the tracked handle moves on its arc (here 6 cm towards the robot):
+    # the target goes with it
+    swung = torch.tensor([[handle[0] - 0.02, handle[1] - 0.06, handle[2]]])
+    on_arc = path_to((handle[0] - 0.08, handle[1] - 0.06, handle[2]), start=far)
+    grip = torch.zeros((1, 16))
+    assert score_with(program, 1, on_arc, grip, swung) > 0.9
+    assert score_with(program, 1, path_to(beyond, start=far), grip, swung) < 0.4

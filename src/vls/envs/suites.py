@@ -105,11 +105,15 @@ def get_suite(name: str) -> Suite:
         # with the distance rule before). The grounded puck's keypoint, half hidden by the
         # fingers, strays 5-10 cm from the hand that holds it, and the 8 cm rule saw it dropped
         # after each of the ten grasps of dev seed 1000's pick-place: drop_distance 0.14, as
-        # on LIBERO; the fingers say the rest
+        # on LIBERO; the fingers say the rest.
+        # The rewards score the 8 actions a chunk executes (reward_steps, as on LIBERO): scored
+        # on all 16, door-open's reach advanced on a chunk whose end was at the handle while
+        # its executed half left the hand 4 cm short and 5 cm over it (dev seed 1000)
         return Suite(name, TASKS, OOD_KINDS, MetaWorldEnv, eef_gain=0.72,
                      workspace=((-0.5, 0.4, 0.033), (0.5, 1.0, 0.455)),
                      tcp_offset=(0.0, 0.0, -0.045), hook_front=True,
-                     finger_gap=(3,), hold_gap=0.34, grasp_settle=20, drop_distance=0.14)
+                     finger_gap=(3,), hold_gap=0.34, grasp_settle=20, drop_distance=0.14,
+                     reward_steps=8)
     if name.startswith("libero-") and name in SUITES:
         from functools import partial
 

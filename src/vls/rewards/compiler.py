@@ -418,6 +418,15 @@ def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
             raise CompileError(f"no {part} in the scene; keypoints: {scene.labels()}")
         d = scene.dirs["right" if part == "window" else "left"]
         start = f"{kp.format(handle.id)} - 0.05 * {_vec(d)}"
+        if part == "door":
+            # a hinged door's handle swings on an arc as it opens: the pull aims just beyond
+            # the tracked handle, renewed every chunk (as a sliding window's), so the hand
+            # stays on it. A straight 10 cm a chunk along -x rose off the handle with the door
+            # 13 degrees open, and the hand went on alone to the workspace's edge (Meta-World
+            # dev seed 1000; vls 0 / 10 on the test seeds, against the rewards alone's 7 / 10)
+            return [_Stage("reach handle", f"reach(traj, {start}, scale=0.04)"),
+                    _Stage("open door", f"reach(traj, {kp.format(handle.id)} + 0.06 * "
+                                        f"{_vec(d)}, scale=0.04)")]
         return [_Stage("reach handle", f"reach(traj, {start}, scale=0.04)"),
                 _Stage(f"open {part}", f"move_along(traj, {_vec(d)}, 0.10)")]
 
