@@ -26,6 +26,17 @@ $VLS eval --suite metaworld --tasks all --ood position --methods "${METHODS/,dyn
   --episodes "$MW_EPISODES" --seed "$SEED" --workers "$WORKERS" --out "$OUT/metaworld-position" --json \
   > "$OUT/metaworld-position.json"
 $VLS report "$OUT/metaworld-position"
+# the oracle rows beside both position tables: vls and no-prior again on the same episodes from
+# exact simulator keypoints (`--keypoints state`; `vls report` names them "<method> (oracle)"
+# and pairs them with the grounded rows), so the cost of perception is visible
+$VLS eval --suite tabletop --tasks all --ood position --methods vls,no-prior --keypoints state \
+  --episodes "$EPISODES" --seed "$SEED" --workers "$WORKERS" --out "$OUT/tabletop-position" --json \
+  > "$OUT/tabletop-position-oracle.json"
+$VLS report "$OUT/tabletop-position"
+$VLS eval --suite metaworld --tasks all --ood position --methods vls,no-prior --keypoints state \
+  --episodes "$MW_EPISODES" --seed "$SEED" --workers "$WORKERS" --out "$OUT/metaworld-position" \
+  --json > "$OUT/metaworld-position-oracle.json"
+$VLS report "$OUT/metaworld-position"
 # ablations and the particle sweep on the tabletop position suite
 $VLS eval --suite tabletop --tasks all --ood position \
   --methods vls,vls-no-grad,vls-no-fk,vls-no-rbf,vls-no-adaptive,vls-no-schmitt,vls-sample \
