@@ -424,11 +424,11 @@ def _plan(text: str, scene: Scene, axis: Sequence[float] | None = None,
             # stays on it. A straight 10 cm a chunk along -x rose off the handle with the door
             # 13 degrees open, and the hand went on alone to the workspace's edge (Meta-World
             # dev seed 1000; vls 0 / 10 on the test seeds, against the rewards alone's 7 / 10)
-            return [_Stage("reach handle", f"reach(traj, {start}, scale=0.04)"),
-                    _Stage("open door", f"reach(traj, {kp.format(handle.id)} + 0.06 * "
-                                        f"{_vec(d)}, scale=0.04)")]
+            pull = f"reach(traj, {kp.format(handle.id)} + 0.06 * {_vec(d)}, scale=0.04)"
+        else:
+            pull = f"move_along(traj, {_vec(d)}, 0.10)"
         return [_Stage("reach handle", f"reach(traj, {start}, scale=0.04)"),
-                _Stage(f"open {part}", f"move_along(traj, {_vec(d)}, 0.10)")]
+                _Stage(f"open {part}", pull)]
 
     m = re.match(r"(?:slide|move|push|pull|open|close)\s+(?:the\s+)?"
                  r"(?P<part>window|sliding door|door)\s+(?:to the\s+)?(?P<dir>left|right)", t)
