@@ -25,11 +25,23 @@ for task in $MW_TASKS; do
   if [ "$task" = reach ]; then hold=20; fi  # without: 15/20, the policy drifted off the goal
   $VLS collect --suite metaworld --tasks "$task" --episodes "$episodes" --seed 0 --noise 0.1 \
     --hold "$hold" --out "$WORK/demos-metaworld-$task" --json
+  # DynaGuide's goal demonstrations (issue 21): 20 held-out ones per task, seeds 5000..5019
+  $VLS collect --suite metaworld --tasks "$task" --episodes 20 --seed 5000 --noise 0.1 \
+    --hold "$hold" --out "$WORK/goals-metaworld-$task" --json
   $VLS train --data "$WORK/demos-metaworld-$task" --policy diffusion --preset small \
     --steps "$steps" --seed 0 --ema-power 0 "${extra[@]}" --out "$WORK/metaworld-$task-diffusion" \
     --json > /dev/null  # trained before weight averaging existed; with EMA: push 11/20, reach 15/20
   bundle "$WORK/metaworld-$task-diffusion" "metaworld-$task-diffusion"
 done
+# Meta-World's DynaGuide model (issue 21; about 4 minutes on one core): one model over the seven
+# tasks' training demonstrations (the task policies' own data: 50 each, push 200), goals from the
+# 20 held-out ones per task; the tabletop model's recipe. The folders in alphabetical order, as
+# the bundled model read them from one folder (the validation split follows the order).
+mw_list() { for t in $(echo $MW_TASKS | tr ' ' '\n' | sort); do printf '%s,' "$WORK/$1-$t"; done; }
+OMP_NUM_THREADS=1 $VLS_PY -c "from vls.evaluation.dynaguide import train_dynamics; \
+train_dynamics('$(mw_list demos-metaworld | sed 's/,$//')', \
+'$(mw_list goals-metaworld | sed 's/,$//')', '$DEST/metaworld-dynamics', steps=3000, \
+progress=False, suite='metaworld')"
 
 $VLS collect --suite tabletop --tasks all --episodes 120 --seed 0 --noise 0.1 \
   --out "$WORK/demos-tabletop" --json

@@ -98,6 +98,12 @@ def test_dynaguide_episode_and_suite_check():
     assert rec["stages"] == 1 and len(rec["trace"]) == 2 and rec["reward_synthesis_calls"] == 0
     assert all(np.isfinite(r["guidance"]) and r["grad_rms"] > 0 for r in rec["trace"])
     assert "tabletop-dynamics" not in checkpoint.bundled_names()  # not a policy
+
+
+def test_a_suite_without_a_dynamics_model_is_a_clear_error(monkeypatch):
+    from vls.evaluation import episode
+
+    monkeypatch.setattr(episode, "DYNAMICS", "{suite}-no-such-dynamics")
     with pytest.raises(ValueError, match="dynamics model of the metaworld"):
         run_episode(EpisodeSpec("metaworld", "reach", "none", 0, "dynaguide",
                                 "metaworld-reach-diffusion", max_steps=8))
@@ -122,7 +128,7 @@ def test_on_libero_the_embedding_is_where_the_objects_and_fixtures_are():
     joints = {n for n, k in fields if k == 1}
     assert picked == objects | joints and len(index) == 3 * len(objects) + len(joints)
     with pytest.raises(ValueError, match="no DynaGuide scene features"):
-        scene_feature_index("metaworld")
+        scene_feature_index("calvin")
 
 
 def test_the_bundled_libero_model_and_its_check_on_a_language_conditioned_policy(tmp_path):
@@ -157,3 +163,42 @@ def test_the_bundled_goal_model_reads_the_goal_scene_s_objects_and_joints():
     assert dyn.meta["features"] == scene_feature_index("libero-goal")
     g = next(iter(dyn.goals.values()))
     assert g.shape[1] == dyn.meta["embed_dim"] == len(dyn.meta["features"])
+
+
+def test_the_bundled_metaworld_model_reads_the_hand_and_the_objects():
+    """metaworld-dynamics: one model over the seven tasks' own training demonstrations (push
+    has 200, the others 50), goal embeddings for each task, and an embedding of the hand's and
+    the two objects' positions (reach moves only the hand)."""
+    from vls.evaluation.dynaguide import METAWORLD_FEATURES
+
+    dyn = load_dynamics("metaworld-dynamics")
+    assert dyn.meta["suite"] == "metaworld" and len(dyn.meta["play_demos"]) == 7
+    assert dyn.meta["play_demos"]["push"] >= 190 and min(dyn.meta["play_demos"].values()) >= 45
+    assert len(dyn.goals) == 7 and min(len(g) for g in dyn.goals.values()) >= 15
+    assert dyn.meta["features"] == list(METAWORLD_FEATURES) == scene_feature_index("metaworld")
+    assert {0, 1, 2, 4, 5, 6} <= set(METAWORLD_FEATURES) and 36 not in METAWORLD_FEATURES
+
+
+def test_on_moved_metaworld_objects_the_guidance_points_to_the_expert(tmp_path):
+    """Under `position`, on held-out demonstrations (seeds 3000-3001, outside the play and goal
+    seeds), dG/da at each task policy's samples points towards the expert's chunk: mean cosine
+    0.10 over these four tasks when measured (0.09 over all seven on dev seeds 1000-1002; in
+    distribution it is about 0, where the task policies' own samples already do the task)."""
+    from vls.envs.demos import collect
+    from vls.envs.suites import get_suite
+
+    tasks = ["push", "reach", "pick-place", "door-open"]
+    suite = get_suite("metaworld")
+    collect(lambda name: suite.make_env(name, "position"), tasks, 2, 3000, tmp_path, "metaworld",
+            "position", noise=0.1, progress=False)
+    dyn = load_dynamics("metaworld-dynamics")
+    cos = [sanity_check(dyn, checkpoint.load(f"metaworld-{t}-diffusion"), tmp_path,
+                        tasks=[t])["cosine"] for t in tasks]
+    assert np.mean(cos) > 0.05 and min(cos) > 0, cos
+
+
+def test_a_metaworld_dynaguide_episode_guides_every_chunk():
+    rec = run_episode(EpisodeSpec("metaworld", "push", "position", 1000, "dynaguide",
+                                  "metaworld-push-diffusion", max_steps=16), trace=True)
+    assert rec["keypoint_source"] == "oracle" and len(rec["trace"]) == 2
+    assert all(np.isfinite(r["guidance"]) and r["grad_rms"] > 0 for r in rec["trace"])

@@ -27,7 +27,8 @@ Departures (features and scale):
 - Embedding: the weight-free default replaces DINOv2 patch tokens of a camera image by the scene
   state the simulator reports (`scene_feature_index`: on the tabletop the cubes' xyz and the
   parts' joint fractions, 13 numbers; on LIBERO every object's position and every fixture
-  joint, 19 numbers on libero-spatial), standardised over the play data and multiplied by
+  joint, 19 numbers on libero-spatial; on Meta-World the hand's and the two objects' xyz, 9
+  numbers), standardised over the play data and multiplied by
   `EMBED_SCALE` = 10. The scale sets
   what alpha means: distances between the outcomes of different behaviours are then a few tens to
   a few hundred units, the regime in which the reference's alpha of 20-40 was chosen (DINO patch
@@ -65,6 +66,9 @@ from vls.training.runner import PolicyRunner
 FORMAT, VERSION = "vls-dynamics", 2
 # tabletop STATE_FIELDS: cube xyz (9) and the parts' joint fractions (4)
 TABLETOP_FEATURES = (*range(4, 13), *range(25, 29))
+# Meta-World's 39-dim observation: hand xyz [0:3], then the task's two objects' positions [4:7]
+# and [11:14] (a handle, the button, the puck; zeros where a task has one object)
+METAWORLD_FEATURES = (0, 1, 2, *range(4, 7), *range(11, 14))
 EMBED_SCALE = 10.0
 ALPHA, SCALE, PASSES = 30.0, 1.5, 4  # the reference's articulated-object setting
 
@@ -73,9 +77,13 @@ def scene_feature_index(suite: str, task: str | None = None) -> list[int]:
     """The state indices DynaGuide's weight-free embedding reads: what the scene looks like, not
     the arm. Tabletop: cube xyz and part fractions. LIBERO: each object's position and each
     fixture joint of the task's state layout (`LiberoEnv.state_fields()`; the quaternions are
-    left out, as a camera sees a pose mostly through where things are)."""
+    left out, as a camera sees a pose mostly through where things are). Meta-World: the objects'
+    positions and, unlike the others, the hand's: reach moves nothing but the hand, and the
+    camera image the reference embeds shows it."""
     if suite == "tabletop":
         return list(TABLETOP_FEATURES)
+    if suite == "metaworld":
+        return list(METAWORLD_FEATURES)
     if suite.startswith("libero"):
         from vls.envs.suites import get_suite
 

@@ -182,8 +182,8 @@ def _dynaguide(spec: EpisodeSpec, ckpt: Any, record: dict[str, Any]) -> _Steerin
     name = DYNAMICS.format(suite=spec.suite)
     if not (checkpoint.BUNDLED / name / "config.json").is_file():
         raise ValueError(f"dynaguide needs a dynamics model of the {spec.suite} suite (bundled "
-                         f"as {name}: benchmarks/train_bundled.sh trains the tabletop's, "
-                         "benchmarks/train_libero.sh the LIBERO suites')")
+                         f"as {name}: benchmarks/train_bundled.sh trains the tabletop's and "
+                         "Meta-World's, benchmarks/train_libero.sh the LIBERO suites')")
     record["keypoint_source"] = "oracle"  # its embedding is the simulator's scene state
     return _Steering(baseline=dynaguide_runner(ckpt, load_dynamics(name), spec.task,
                                                action_space(spec.suite, ckpt), spec.seed))
