@@ -22,7 +22,7 @@ for ood in position instruction; do
     --seed "$SEED" --workers "$WORKERS" --out "$OUT/tabletop-$ood" --json > "$OUT/tabletop-$ood.json"
   $VLS report "$OUT/tabletop-$ood"
 done
-$VLS eval --suite metaworld --tasks all --ood position --methods "${METHODS/,dynaguide/}" \
+$VLS eval --suite metaworld --tasks all --ood position --methods "$METHODS" \
   --episodes "$MW_EPISODES" --seed "$SEED" --workers "$WORKERS" --out "$OUT/metaworld-position" --json \
   > "$OUT/metaworld-position.json"
 $VLS report "$OUT/metaworld-position"
