@@ -37,11 +37,10 @@ done
 # tasks' training demonstrations (the task policies' own data: 50 each, push 200), goals from the
 # 20 held-out ones per task; the tabletop model's recipe. The folders in alphabetical order, as
 # the bundled model read them from one folder (the validation split follows the order).
-mw_list() { for t in $(echo $MW_TASKS | tr ' ' '\n' | sort); do printf '%s,' "$WORK/$1-$t"; done; }
+mw_list() { echo $MW_TASKS | tr ' ' '\n' | sort | sed "s|^|$WORK/$1-|" | paste -sd, -; }
 OMP_NUM_THREADS=1 $VLS_PY -c "from vls.evaluation.dynaguide import train_dynamics; \
-train_dynamics('$(mw_list demos-metaworld | sed 's/,$//')', \
-'$(mw_list goals-metaworld | sed 's/,$//')', '$DEST/metaworld-dynamics', steps=3000, \
-progress=False, suite='metaworld')"
+train_dynamics('$(mw_list demos-metaworld)', '$(mw_list goals-metaworld)', \
+'$DEST/metaworld-dynamics', steps=3000, progress=False, suite='metaworld')"
 
 $VLS collect --suite tabletop --tasks all --episodes 120 --seed 0 --noise 0.1 \
   --out "$WORK/demos-tabletop" --json
