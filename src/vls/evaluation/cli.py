@@ -17,15 +17,15 @@ DEFAULT_POLICY = {"metaworld": "metaworld-{task}-diffusion", "tabletop": "tablet
 DEV_SEED, TEST_SEED = 1000, 2000
 # The demo's tasks are a showcase of four task kinds, chosen from the full tabletop `position`
 # table (BENCHMARKS.md): two articulated parts (vls near 100 %, but no-prior does as well), a push
-# (vls well ahead of no-prior) and a lift (hard for every method). Not a sample of the
-# benchmark, and the demo says so.
+# (vls well ahead of no-prior) and a lift (the hardest kind: vls 20 / 30, no-prior 11 / 30). Not
+# a sample of the benchmark, and the demo says so.
 DEMO_TASKS = "open-drawer,lever-down,push-pink-right,lift-red"
 DEMO_METHODS = ("base", "no-prior", "vls")  # no-prior: the validity control (DESIGN.md)
 # the full table the demo's figures are to be read against (BENCHMARKS.md, tabletop `position`
-# under the evaluation protocol: all 16 tasks, test seeds 2000-2009, commit a9e11d2, grounded
+# under the evaluation protocol: all 16 tasks, test seeds 2000-2009, commit 5c8cefa, grounded
 # keypoints)
-FULL_TABLE = ("full tabletop `position` table (16 tasks x 10 test seeds, commit a9e11d2, "
-              "grounded keypoints): vls 79 %, no-prior 57 %, itps 28 %, dynaguide 1 %, base 0 %")
+FULL_TABLE = ("full tabletop `position` table (16 tasks x 10 test seeds, commit 5c8cefa, "
+              "grounded keypoints): vls 87 %, no-prior 61 %, itps 27 %, dynaguide 1 %, base 0 %")
 VLM_HELP = ("who writes the reward programs and decides stages: offline (the compiler) | "
             "openai:MODEL | anthropic:MODEL | openai-compatible:BASE_URL,MODEL | replay:DIR "
             "(DIR: an earlier run's OUT/vlm-cache); requests are cached in OUT/vlm-cache")
@@ -164,8 +164,8 @@ def _demo(args: argparse.Namespace) -> int:
           "on an unlearned prior).")
     if args.tasks == DEMO_TASKS:
         print("These tasks are a showcase of four task kinds, chosen from the full table: two "
-              "parts (where no-prior does as well as vls), a push (vls ahead) and a lift (hard "
-              "for every method).")
+              "parts (where no-prior does as well as vls), a push (vls ahead) and a lift (the "
+              "hardest kind for every method).")
     print(f"Seeds {args.seed}..{args.seed + args.episodes - 1} "
           f"({'test' if args.seed >= TEST_SEED else 'dev, tuning'} range). Read the figures "
           f"against the {FULL_TABLE}.")
