@@ -238,6 +238,34 @@ def test_scene_points_and_grounded_keypoints_for_the_controller(env):
         cams.close()
 
 
+def test_a_floor_scene_has_no_table_anchor_and_still_compiles():
+    """libero-object's objects stand on the floor: no table geom, so no "table" anchor (its
+    scene points and grounded keypoints once failed on the missing `table_visual`)."""
+    from vls.evaluation.grounding import keypoint_source
+    from vls.rewards.compiler import compile_instruction
+
+    task = "pick-up-the-alphabet-soup-and-place-it-in-the-basket"
+    env = LiberoEnv("libero-object", task, "position")
+    try:
+        _, info = env.reset(seed=1020)
+        oracle = dict(env.scene_points())
+        assert "table" not in oracle and {"alphabet soup 1", "basket 1"} <= set(oracle)
+        source, cams = keypoint_source(env, "libero-object", "grounding")
+        try:
+            table = source.table()
+        finally:
+            cams.close()
+        labels = {k.id: k.label for k in table}
+        assert "table" not in labels.values()
+        program = compile_instruction(info["instruction"], table,
+                                      **get_suite("libero-object").compiler_frame())
+        assert [s.name for s in program.stages] == ["grasp", "lift", "carry", "place"]
+        soup = next(i for i, lab in labels.items() if lab == "alphabet soup 1")
+        assert f"kp[{soup}]" in program.stages[0].source
+    finally:
+        env.close()
+
+
 def test_the_compiler_reads_a_libero_instruction_from_grounded_keypoints(env):
     from vls.evaluation.grounding import keypoint_source
     from vls.rewards.compiler import compile_instruction

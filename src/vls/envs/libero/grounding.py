@@ -68,9 +68,13 @@ def object_labels(env: Any) -> dict[int, str]:
 
 
 def anchors(env: Any) -> list[tuple[str, np.ndarray]]:
-    """Calibrated scene points: `[("table", centre of the table top, metres)]`."""
+    """Calibrated scene points: `[("table", centre of the table top, metres)]`, or `[]` in a
+    scene without a table (libero-object's objects stand on the floor)."""
     m, d = env.model, env.data
-    g = m.geom("table_visual").id
+    try:
+        g = m.geom("table_visual").id
+    except KeyError:
+        return []
     top = d.geom_xpos[g].copy()
     top[2] += m.geom_size[g][2]  # a box: half its height above its centre
     return [("table", top)]
