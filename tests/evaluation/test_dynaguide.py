@@ -165,6 +165,18 @@ def test_the_bundled_goal_model_reads_the_goal_scene_s_objects_and_joints():
     assert g.shape[1] == dyn.meta["embed_dim"] == len(dyn.meta["features"])
 
 
+def test_the_bundled_object_model_reads_the_floor_scene_s_seven_objects():
+    """libero-object-dynamics: every task's play demonstrations (the tomato sauce's 43 are the
+    fewest), goal embeddings for every task, and an embedding of the seven objects' positions
+    (the floor scene has no fixture joints)."""
+    pytest.importorskip("libero")
+    dyn = load_dynamics("libero-object-dynamics")
+    assert dyn.meta["suite"] == "libero-object" and len(dyn.meta["play_demos"]) == 10
+    assert min(dyn.meta["play_demos"].values()) >= 43 and len(dyn.goals) == 10
+    assert dyn.meta["features"] == scene_feature_index("libero-object")
+    assert dyn.meta["embed_dim"] == 21  # 7 objects x (x, y, z)
+
+
 def test_the_bundled_metaworld_model_reads_the_hand_and_the_objects():
     """metaworld-dynamics: one model over the seven tasks' own training demonstrations (push
     has 200, the others 50), goal embeddings for each task, and an embedding of the hand's and
