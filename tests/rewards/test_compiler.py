@@ -259,10 +259,13 @@ def test_a_tall_object_is_grasped_near_its_top_a_short_one_at_its_keypoint():
     assert "kp[0] + torch.tensor([0.000, 0.000, 0.052])" in program.stages[0].source
     kp = program.keypoint_tensor()
     top = kp[0] + torch.tensor([0.0, 0.0, 0.052])
-    at_top, at_middle = (score_with(program, 0, down_to(tuple(p.tolist())),
+    at_top, at_middle = (score_with(program, 0, down_to(tuple(p.tolist()), (0.0, 0.2, 1.25)),
                                     torch.cat([-torch.ones(1, 13), torch.ones(1, 3)], dim=1))
                          for p in (top, kp[0]))
     assert at_top > at_middle + 0.2  # the hand whose palm stops on the top scores there
+    # ... and is come to over its top (CLEAR_M over it), not into its side (the orange juice
+    # carton pushed over, libero-object dev seed 1020)
+    assert "scale=0.02, clear=0.045)" in program.stages[0].source
     # and it is set down with its centre half its height (7.7 cm) over the target, not the
     # 4 cm of a bowl's: raised by 7.7 - 2.5 cm in the lift, carry and place
     names = [st.name for st in program.stages]
@@ -276,6 +279,7 @@ def test_a_tall_object_is_grasped_near_its_top_a_short_one_at_its_keypoint():
         cube_program = compile_instruction("put the red cube on the plate", table)
         source = cube_program.stages[0].source
         assert "torch.tensor" not in source.split("approach_from_above")[1].split(",")[0]
+        assert "clear=" not in source
         assert "torch.tensor([0.000, 0.000, 0.040])" in cube_program.stages[-1].source
 
 

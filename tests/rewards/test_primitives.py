@@ -82,6 +82,27 @@ def test_a_wide_object_is_entered_over_its_wall_not_through_it():
     assert P.approach_from_above(level, cube, height=0.05, scale=0.02).item() > 0.3
 
 
+def test_a_tall_object_is_come_to_over_its_top_not_into_its_side():
+    """LIBERO's orange juice carton (object dev seed 1020) was pushed over by a hand that came
+    at it below its top from 5-8 cm aside. With `clear`, points more than `lane` out must keep
+    `clear` over the grasp point; the end and the path over the top score as before."""
+    grasp = torch.tensor([0.0, 0.0, 0.10])  # 2.5 cm under the top of a 14 cm carton
+    kw = dict(height=0.05, scale=0.02)
+    side = line([0.12, 0.0, 0.13], [0.0, 0.0, 0.10])  # from 12 cm out, under the top + 2 cm
+    over = torch.cat([line([0.12, 0.0, 0.16], [0.01, 0.0, 0.16], n=9),
+                      line([0.0, 0.0, 0.15], [0.0, 0.0, 0.10], n=8)], dim=1)
+    r = {name: P.approach_from_above(x, grasp, **kw, clear=0.045).item()
+         for name, x in (("side", side), ("over", over))}
+    assert r["over"] > 0.6 and r["over"] > 3 * r["side"]
+    # without `clear` the side path is not told apart (the old rule: not below the point)
+    assert P.approach_from_above(side, grasp, **kw).item() > 0.6
+    assert P.approach_from_above(over, grasp, **kw, clear=0.045).item() == pytest.approx(
+        P.approach_from_above(over, grasp, **kw).item(), rel=0.02)
+    low = side.clone().requires_grad_(True)
+    P.approach_from_above(low, grasp, **kw, clear=0.045).sum().backward()
+    assert low.grad[0, 1:-1, 2].max() > 0  # ascent lifts the lowest point beside it
+
+
 def test_a_chunk_too_short_to_reach_the_rim_is_asked_to_stay_over_it():
     """A chunk that ends outside the rim is pulled to `height` over the centre, not down to it
     (the LIBERO dev trace, seed 1022: pulled down from 24 cm out, the hand came in low and

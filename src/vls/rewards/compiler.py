@@ -28,6 +28,7 @@ from vls.rewards.scene import (
     GAP_M,
     SHUT_M,
     SIDE_M,
+    TOP_M,
     CompileError,
     Scene,
     Target,
@@ -156,7 +157,10 @@ def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
     # scores as before (a third factor of 1 would dilute the approach's and advance the stage
     # from farther off)
     at = f"({obj} + {_vec((0, 0, raise_by))})" if raise_by > 0 else obj
-    come = (f"approach_from_above(traj, {at}, height=0.05, scale=0.02)" if along is None
+    # a tall one (taken TOP_M under its top) is come to over its top: the grip site CLEAR_M
+    # over it until within 2 cm of the grasp point horizontally (`approach_from_above`'s clear)
+    high = f", clear={TOP_M + CLEAR_M:.3f}" if raise_by > 0 else ""
+    come = (f"approach_from_above(traj, {at}, height=0.05, scale=0.02{high})" if along is None
             else f"approach_along(traj, {at}, {_vec(along)}, scale=0.02)")
     # a flat object: the fingers stay open, and are asked to shut, only that low
     near = f"radius={SHUT_M}" + (f", height={shut:g}" if shut < SHUT_M else "")

@@ -99,7 +99,8 @@ def _on_axis(off: Tensor, axis: Tensor) -> tuple[Tensor, Tensor]:
 
 def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
                         scale: float = 0.05, radius: float = 0.0, inner: float = 0.0,
-                        axis: Tensor | None = None) -> Tensor:
+                        axis: Tensor | None = None, clear: float = 0.0,
+                        lane: float = 0.02) -> Tensor:
     """End at p, arriving from above: the path's last half keeps within the cylinder over p
     and does not dip below p's height before the end. `radius` (metres): anywhere within that
     horizontal distance of p counts as p (a wide object, a bowl, is taken by its rim, wherever
@@ -108,7 +109,10 @@ def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
     with a radius, the path crosses the rim from above: outside it the hand keeps `height` over
     p, so it does not push into the object's side wall. `axis` (a horizontal direction, the
     fingers' closing axis): the rim is taken only where the fingers close across its wall, on
-    the two sides of p along the axis (`_rim_miss`); None: anywhere round it."""
+    the two sides of p along the axis (`_rim_miss`); None: anywhere round it. `clear` (metres,
+    a narrow object whose top stands over p: a tall one, taken near its top): every point
+    before the end that lies farther than `lane` horizontally from p keeps `clear` over p, so
+    the hand comes down over the object, not into its side."""
     k = path.shape[1] // 2
     tail = path[:, k:]
     lateral = torch.relu(torch.linalg.vector_norm(tail[..., :2] - p[:2], dim=-1) - radius
@@ -136,8 +140,17 @@ def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
         mid = path[:, 1:-1]
         flat = torch.linalg.vector_norm(mid[..., :2] - p[:2], dim=-1)
         near = torch.sigmoid((flat - radius) / 0.005)
-        clear = torch.sigmoid((mid[..., 2] - float(p[2]) - height + 0.01) / 0.01)
-        over = over * torch.amin(1.0 - near * (1.0 - clear), dim=1)
+        up = torch.sigmoid((mid[..., 2] - float(p[2]) - height + 0.01) / 0.01)
+        over = over * torch.amin(1.0 - near * (1.0 - up), dim=1)
+    elif clear > 0 and path.shape[1] > 2:
+        # LIBERO's orange juice carton (14 cm tall, taken 2.5 cm under its top) was pushed over
+        # by a hand that came at it 3-5 cm over its centre from 5-8 cm aside, in vls and
+        # no-prior alike (object dev seed 1020): beside it the hand keeps over its top
+        mid = path[:, 1:-1]
+        near = torch.sigmoid((torch.linalg.vector_norm(mid[..., :2] - p[:2], dim=-1) - lane)
+                             / 0.005)
+        high = torch.sigmoid((mid[..., 2] - float(p[2]) - clear + 0.01) / 0.005)  # 0.88 at clear
+        over = over * torch.amin(1.0 - near * (1.0 - high), dim=1)
     return soft_and(end, closeness(lateral, scale + height), over)
 
 
