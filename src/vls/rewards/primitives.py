@@ -137,21 +137,25 @@ def approach_from_above(path: Tensor, p: Tensor, height: float = 0.05,
         # (a path into the side of a bowl reached it on paper and never in fact). Only points
         # just outside it (a band of 6 cm) were tried first: the hand then came in low from
         # 12 cm out and stuck there (LIBERO dev seed 1022), where this rule brought it over
-        mid = path[:, 1:-1]
-        flat = torch.linalg.vector_norm(mid[..., :2] - p[:2], dim=-1)
-        near = torch.sigmoid((flat - radius) / 0.005)
-        up = torch.sigmoid((mid[..., 2] - float(p[2]) - height + 0.01) / 0.01)
-        over = over * torch.amin(1.0 - near * (1.0 - up), dim=1)
+        over = over * _over_outside(path, p, radius, height - 0.01, 0.01)
     elif clear > 0 and path.shape[1] > 2:
         # LIBERO's orange juice carton (14 cm tall, taken 2.5 cm under its top) was pushed over
         # by a hand that came at it 3-5 cm over its centre from 5-8 cm aside, in vls and
         # no-prior alike (object dev seed 1020): beside it the hand keeps over its top
-        mid = path[:, 1:-1]
-        near = torch.sigmoid((torch.linalg.vector_norm(mid[..., :2] - p[:2], dim=-1) - lane)
-                             / 0.005)
-        high = torch.sigmoid((mid[..., 2] - float(p[2]) - clear + 0.01) / 0.005)  # 0.88 at clear
-        over = over * torch.amin(1.0 - near * (1.0 - high), dim=1)
+        over = over * _over_outside(path, p, lane, clear - 0.01, 0.005)  # 0.88 at clear
     return soft_and(end, closeness(lateral, scale + height), over)
+
+
+def _over_outside(path: Tensor, p: Tensor, radius: float, rise: float, margin: float
+                  ) -> Tensor:
+    """`[B]`: every point of the path but its first and last that lies farther than `radius`
+    (metres) from p horizontally is at least `rise` over p (a sigmoid of `margin` metres); the
+    worst point decides."""
+    mid = path[:, 1:-1]
+    near = torch.sigmoid((torch.linalg.vector_norm(mid[..., :2] - p[:2], dim=-1) - radius)
+                         / 0.005)
+    up = torch.sigmoid((mid[..., 2] - float(p[2]) - rise) / margin)
+    return torch.amin(1.0 - near * (1.0 - up), dim=1)
 
 
 def approach_along(path: Tensor, p: Tensor, direction: Tensor, scale: float = 0.05,
