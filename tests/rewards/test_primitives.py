@@ -162,6 +162,34 @@ def test_gripper_shuts_there_asks_every_action_at_the_rim_to_close():
     assert (grip.grad[0, -1] > 0) and (grip.grad[0, :4].abs() < 1e-6).all()  # only at the rim
 
 
+def test_a_close_begun_at_the_object_is_kept_as_the_path_drifts_off_it():
+    # the hand is at a flat box for two actions, then its path drifts 3 cm off along x (the
+    # pudding trace, LIBERO object dev seed 1020); what it shut on would move with it
+    box = torch.tensor([0.0, 0.0, 0.0])
+    drift = torch.cat([line([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], n=3),
+                       line([0.005, 0.0, 0.0], [0.03, 0.0, 0.0], n=6)], dim=1)  # 8 actions
+    held = torch.ones(1, 8)
+    reopened = torch.tensor([[1.0, 1.0] + [-1.0] * 6])  # shut at the box, open as it drifts
+    near = {"radius": 0.02, "height": 0.009}
+    stay = lambda g: P.gripper_open_until_near(drift, g, box, **near).item()  # noqa: E731
+    shut = lambda g: P.gripper_shuts_there(drift, g, box, **near).item()  # noqa: E731
+    assert stay(held) > 0.8  # closing after the hand was there: free (0.47 judged per action)
+    assert shut(held) > 0.99 and shut(reopened) < 0.75  # the re-opening is judged
+    assert shut(held) - shut(reopened) > 0.25
+    grip = reopened.clone().requires_grad_(True)
+    (P.gripper_open_until_near(drift, grip, box, **near)
+     * P.gripper_shuts_there(drift, grip, box, **near)).sum().backward()
+    assert (grip.grad[0, 2:] > 0).all()  # every later action is pushed to stay shut
+    # a path that never reaches the box is judged as before: open all along
+    off = line([0.0, 0.10, 0.10], [0.0, 0.05, 0.05], n=9)
+    assert P.gripper_open_until_near(off, held, box, **near).item() < 0.01
+    # the hand right at the box is at least as much "there" as 1 cm off it (a sigmoid of the
+    # distance at inner = 0 once halved it at the centre)
+    at = lambda x: P.gripper_open_until_near(line([x, 0.0, 0.0], [x, 0.0, 0.0], n=2),  # noqa
+                                             torch.ones(1, 1), box, **near).item()
+    assert at(0.0) >= at(0.01) > 0.7
+
+
 def test_every_primitive_is_batched_bounded_and_differentiable():
     torch.manual_seed(0)
     path = (0.1 * torch.randn(5, 9, 3)).requires_grad_(True)

@@ -267,11 +267,22 @@ def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float
     """The gripper stays open while the hand is farther than `radius` metres from p (with
     `height`: outside the cylinder `radius` round p horizontally and `height` over and under
     it, for a flat object whose top the pads would close over); closing within it is left
-    free (fingers closed too early land on top of the object). Action t is judged at the
-    position it starts from, path[:, t]."""
-    far = _far(path, p, radius, margin) if height is None \
-        else 1.0 - _there(path, p, radius, height, margin, 0.0)
-    return 1.0 - (far * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
+    free (fingers closed too early land on top of the object), and so is closing at every
+    later action of a path that has been within it (`_since`: what the hand shut on moves with
+    it). Action t is judged at the position it starts from, path[:, t]."""
+    there = (1.0 - _far(path, p, radius, margin)) if height is None \
+        else _there(path, p, radius, height, margin, 0.0)
+    return 1.0 - ((1.0 - _since(there)) * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
+
+
+def _since(there: Tensor) -> Tensor:
+    """`[B, T]` soft indicator that the path has been there at action t or before: the most
+    `there` so far (a running max, so that many actions each a little there, 12 mm over a flat
+    box, do not add up to having been there). A close begun at the object is kept through the
+    chunk: judged only where it stood, a path drifting 1-2 cm off a chocolate pudding box as the
+    hand closed opened again after 2-4 of its 8 executed steps, chunk after chunk, and never
+    shut (LIBERO object, dev seed 1020)."""
+    return torch.cummax(there, dim=1).values
 
 
 def _there(path: Tensor, p: Tensor, radius: float, height: float, margin: float,
@@ -280,13 +291,16 @@ def _there(path: Tensor, p: Tensor, radius: float, height: float, margin: float,
     horizontally, at least `inner` out (with an `axis`: measured along it, and within RIM_TOL of
     its line: the rim's two sides along the axis), and within `height` of its height."""
     start = path[:, :-1] - p  # [B, T, 3]
-    level = torch.sigmoid((height - start[..., 2].abs()) / margin)
+    # the height's soft edge is at most half the zone: a 5 mm zone (a flat box's, `height`)
+    # with 5 mm edges still counted a hand 12 mm up a fifth there
+    level = torch.sigmoid((height - start[..., 2].abs()) / min(margin, height / 2))
     if axis is None:
         flat, across = torch.linalg.vector_norm(start[..., :2], dim=-1), None
     else:
         flat, across = _on_axis(start[..., :2], axis)
-    there = torch.sigmoid((radius - flat) / margin) * torch.sigmoid((flat - inner) / margin) \
-        * level
+    there = torch.sigmoid((radius - flat) / margin) * level
+    if inner > 0:  # a sigmoid of the flat distance at inner = 0 halved "there" at p itself
+        there = there * torch.sigmoid((flat - inner) / margin)
     return there if across is None else there * torch.sigmoid((RIM_TOL - across) / margin)
 
 
@@ -301,14 +315,14 @@ def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0
                         axis: Tensor | None = None) -> Tensor:
     """Where the hand is at p, the gripper shuts: every action that starts (at path[:, t])
     within `radius` metres of p horizontally (and at least `inner` out: a rim) and `height` of
-    its height is asked to close;
+    its height, or after one that did (`_since`), is asked to close;
     a path that is never there is not judged. In [0.5, 1]: the share of those actions left open
     halves the score at most (an open hand at p grasps nothing; closing on the way is left to
     `gripper_open_until_near`). Judged at every step, not at the chunk's end: only the first
     `n_action_steps` of a chunk run before the next is planned, so a close asked for at the end
     would be put off chunk after chunk. `axis`: the fingers' closing axis, as in
     `approach_from_above` (the rim's two sides along it)."""
-    there = _there(path, p, radius, height, margin, inner, axis)
+    there = _since(_there(path, p, radius, height, margin, inner, axis))
     # how open, linear in the command (-1 open .. +1 closed): a sigmoid would be flat at the
     # policy's -1, and its gradient, beside the path's, too small to ever start the close
     return _left(there, ((1.0 - grip) / 2.0).clamp(0.0, 1.0))
