@@ -503,8 +503,9 @@ def test_a_bowl_is_grasped_anywhere_on_its_rim_a_cube_at_its_centre():
     # outer edge is still asked to be open (free to close there, the goal policy pinched the
     # rim's lip 4 cm over the bowl's centre and the bowl slipped out in the lift, goal dev seed
     # 1020; held open, it closed 0.5 cm over the centre and held)
-    free = float(re.search(r"gripper_open_until_near\(traj, grip, kp\[1\], radius=([0-9.]+)\)",
-                           program.stages[0].source).group(1))
+    free = float(re.search(
+        r"gripper_open_until_near\(traj, grip, kp\[1\], radius=([0-9.]+), keep=False\)",
+        program.stages[0].source).group(1))
     assert free < (0.06 ** 2 + 0.03 ** 2) ** 0.5
     cube = compile_instruction("pick up the red cube and put it on the plate", SCENE)
     red = SCENE[0].xyz

@@ -174,6 +174,8 @@ def test_a_close_begun_at_the_object_is_kept_as_the_path_drifts_off_it():
     stay = lambda g: P.gripper_open_until_near(drift, g, box, **near).item()  # noqa: E731
     shut = lambda g: P.gripper_shuts_there(drift, g, box, **near).item()  # noqa: E731
     assert stay(held) > 0.8  # closing after the hand was there: free (0.47 judged per action)
+    per_action = P.gripper_open_until_near(drift, held, box, keep=False, **near).item()
+    assert per_action < 0.75  # keep=False (a rim's loose ball): judged where it stands
     assert shut(held) > 0.99 and shut(reopened) < 0.75  # the re-opening is judged
     assert shut(held) - shut(reopened) > 0.25
     grip = reopened.clone().requires_grad_(True)

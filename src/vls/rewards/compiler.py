@@ -146,10 +146,14 @@ def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
             ring += f", axis=torch.tensor([{float(axis[0]):.3f}, {float(axis[1]):.3f}])"
         # open until near; `gripper_open_elsewhere` (open anywhere off the rim spots) was tried
         # and grasped less often: 0 of 5 dev episodes against 4 of 10 (seeds 1020-21, 2026-12-16)
-        opened = f"gripper_open_until_near(traj, grip, {obj}, radius={radius + RIM_OPEN_M:.3f})"
+        # (a close is not `keep`-t past a rim spot or the loose ball: bowls were grasped less
+        # often with it, `gripper_open_until_near`)
+        opened = (f"gripper_open_until_near(traj, grip, {obj}, radius={radius + RIM_OPEN_M:.3f}"
+                  f", keep=False)")
         return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
                                f"scale=0.02, {ring}), {opened}, "
-                               f"gripper_shuts_there(traj, grip, {obj}, {ring}))", "close")
+                               f"gripper_shuts_there(traj, grip, {obj}, {ring}, keep=False))",
+                      "close")
     # a narrow object is taken at its keypoint: open until within SHUT_M of it, shut within
     # it. Left to the policy, the close never came under a shifted layout (LIBERO goal, dev
     # seed 1020: the hand 1-2 cm from the wine bottle's centre for 5 chunks, fingers open). The

@@ -263,16 +263,20 @@ def _far(path: Tensor, p: Tensor, radius: float, margin: float) -> Tensor:
 
 def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.02,
                             sharpness: float = 5.0, margin: float = 0.005,
-                            height: float | None = None) -> Tensor:
+                            height: float | None = None, keep: bool = True) -> Tensor:
     """The gripper stays open while the hand is farther than `radius` metres from p (with
     `height`: outside the cylinder `radius` round p horizontally and `height` over and under
     it, for a flat object whose top the pads would close over); closing within it is left
-    free (fingers closed too early land on top of the object), and so is closing at every
-    later action of a path that has been within it (`_since`: what the hand shut on moves with
-    it). Action t is judged at the position it starts from, path[:, t]."""
+    free (fingers closed too early land on top of the object), and with `keep`, so is
+    closing at every later action of a path that has been within it (`_since`: what the hand
+    shut on moves with it). `keep=False` for a wide object's loose ball (its rim spots are
+    `gripper_shuts_there`'s): having passed through it is not having been at a grasp spot, and
+    bowls were grasped less often (LIBERO spatial and goal dev seeds 1020-1021: 4 pairs lost,
+    1 won). Action t is judged at the position it starts from, path[:, t]."""
     there = (1.0 - _far(path, p, radius, margin)) if height is None \
         else _there(path, p, radius, height, margin, 0.0)
-    return 1.0 - ((1.0 - _since(there)) * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
+    free = _since(there) if keep else there
+    return 1.0 - ((1.0 - free) * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
 
 
 def _since(there: Tensor) -> Tensor:
@@ -312,17 +316,19 @@ def _left(there: Tensor, wrong: Tensor) -> Tensor:
 
 def gripper_shuts_there(path: Tensor, grip: Tensor, p: Tensor, radius: float = 0.06,
                         height: float = 0.02, margin: float = 0.005, inner: float = 0.0,
-                        axis: Tensor | None = None) -> Tensor:
+                        axis: Tensor | None = None, keep: bool = True) -> Tensor:
     """Where the hand is at p, the gripper shuts: every action that starts (at path[:, t])
     within `radius` metres of p horizontally (and at least `inner` out: a rim) and `height` of
-    its height, or after one that did (`_since`), is asked to close;
+    its height, or with `keep` after one that did (`_since`), is asked to close;
     a path that is never there is not judged. In [0.5, 1]: the share of those actions left open
     halves the score at most (an open hand at p grasps nothing; closing on the way is left to
     `gripper_open_until_near`). Judged at every step, not at the chunk's end: only the first
     `n_action_steps` of a chunk run before the next is planned, so a close asked for at the end
     would be put off chunk after chunk. `axis`: the fingers' closing axis, as in
-    `approach_from_above` (the rim's two sides along it)."""
-    there = _since(_there(path, p, radius, height, margin, inner, axis))
+    `approach_from_above` (the rim's two sides along it); `keep=False` with it (a rim, where a
+    path may pass one spot on its way to another)."""
+    there = _there(path, p, radius, height, margin, inner, axis)
+    there = _since(there) if keep else there
     # how open, linear in the command (-1 open .. +1 closed): a sigmoid would be flat at the
     # policy's -1, and its gradient, beside the path's, too small to ever start the close
     return _left(there, ((1.0 - grip) / 2.0).clamp(0.0, 1.0))
