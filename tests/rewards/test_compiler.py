@@ -507,6 +507,8 @@ def test_a_bowl_is_grasped_anywhere_on_its_rim_a_cube_at_its_centre():
         r"gripper_open_until_near\(traj, grip, kp\[1\], radius=([0-9.]+), keep=False\)",
         program.stages[0].source).group(1))
     assert free < (0.06 ** 2 + 0.03 ** 2) ** 0.5
+    # a rim's close is judged per action, not kept from one spot to anywhere after it
+    assert "keep=False" in program.stages[0].source.split("gripper_shuts_there(")[1]
     cube = compile_instruction("pick up the red cube and put it on the plate", SCENE)
     red = SCENE[0].xyz
     beside = score(cube, 0, down_to((red[0] + 0.045, red[1], red[2])))

@@ -146,8 +146,9 @@ def _grasp(obj: str, radius: float = 0.0, axis: Sequence[float] | None = None,
             ring += f", axis=torch.tensor([{float(axis[0]):.3f}, {float(axis[1]):.3f}])"
         # open until near; `gripper_open_elsewhere` (open anywhere off the rim spots) was tried
         # and grasped less often: 0 of 5 dev episodes against 4 of 10 (seeds 1020-21, 2026-12-16)
-        # (a close is not `keep`-t past a rim spot or the loose ball: bowls were grasped less
-        # often with it, `gripper_open_until_near`)
+        # keep=False: each action's close is judged where it starts. With the running max
+        # (`keep`) a path that had crossed the loose ball or one rim spot was free to close
+        # anywhere after it, and bowls were grasped less often (spatial and goal dev seeds)
         opened = (f"gripper_open_until_near(traj, grip, {obj}, radius={radius + RIM_OPEN_M:.3f}"
                   f", keep=False)")
         return _Stage("grasp", f"soft_and(approach_from_above(traj, {obj}, height=0.05, "
