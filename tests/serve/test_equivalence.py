@@ -26,7 +26,9 @@ def test_an_episode_through_the_server_is_the_in_process_episode(server):
     policy = connect(f"ws://127.0.0.1:{port}")
     got = run_robot_episode(policy, "tabletop", "lift-red", "position", 0, max_steps=48)
     close(policy)
-    assert got["steps"] == ref["steps"] == 48 and got["success"] == ref["success"]
+    # both stop at the same step: 48, or earlier where the cube is lifted first (43 since the
+    # kept close of 908bdc9); the server must end the episode where run_episode ends it
+    assert got["steps"] == ref["steps"] <= 48 and got["success"] == ref["success"]
     assert np.array_equal(got["actions"], ref["actions"])
     assert [{k: s[k] for k in TRACE_KEYS} for s in got["steering"]] == \
         [{k: r[k] for k in TRACE_KEYS} for r in ref["trace"]]
