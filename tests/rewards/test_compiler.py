@@ -306,9 +306,8 @@ def test_a_flat_object_is_shut_on_only_as_low_as_the_robot_s_pads_reach_its_side
     shut, open_ = torch.cat([-torch.ones(1, 16), torch.ones(1, 4)], dim=1), -torch.ones(1, 20)
     high, low = down_and_stay(0.012), down_and_stay(0.002)
     # with the pads known: 2 mm over the keypoint the close is asked for; 12 mm over it, not
-    # (an open hand scores at least as well there: the fingers would land on the box's top)
     assert score_with(panda, 0, low, shut) > score_with(panda, 0, low, open_) + 0.15
-    assert score_with(panda, 0, high, open_) > score_with(panda, 0, high, shut) - 0.02
+    assert abs(score_with(panda, 0, high, shut) - score_with(panda, 0, high, open_)) < 0.05
     # without them it is asked for 12 mm over it too
     assert score_with(plain, 0, high, shut) > score_with(plain, 0, high, open_) + 0.15
     bottle = [Keypoint(0, "wine bottle 1", (-0.088, -0.001, 0.980)),

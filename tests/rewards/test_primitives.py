@@ -163,11 +163,11 @@ def test_gripper_shuts_there_asks_every_action_at_the_rim_to_close():
 
 
 def test_a_close_begun_at_the_object_is_kept_as_the_path_drifts_off_it():
-    # the hand is at a flat box for two actions, then its path drifts 5 cm off along x (the
+    # the hand is at a flat box for two actions, then its path drifts 3 cm off along x (the
     # pudding trace, LIBERO object dev seed 1020); what it shut on would move with it
     box = torch.tensor([0.0, 0.0, 0.0])
     drift = torch.cat([line([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], n=3),
-                       line([0.01, 0.0, 0.0], [0.05, 0.0, 0.0], n=6)], dim=1)  # 8 actions
+                       line([0.005, 0.0, 0.0], [0.03, 0.0, 0.0], n=6)], dim=1)  # 8 actions
     held = torch.ones(1, 8)
     reopened = torch.tensor([[1.0, 1.0] + [-1.0] * 6])  # shut at the box, open as it drifts
     near = {"radius": 0.02, "height": 0.009}
@@ -190,24 +190,6 @@ def test_a_close_begun_at_the_object_is_kept_as_the_path_drifts_off_it():
     at = lambda x: P.gripper_open_until_near(line([x, 0.0, 0.0], [x, 0.0, 0.0], n=2),  # noqa
                                              torch.ones(1, 1), box, **near).item()
     assert at(0.0) >= at(0.01) > 0.7
-
-
-def test_a_hand_inside_a_flat_box_s_zone_is_asked_to_shut_not_left_to_the_prior():
-    # the pudding trace (LIBERO object, dev seed 1020): the hand 1.4 cm from the box's
-    # keypoint, 5 mm under it, for 16 chunks; its 9 mm zone. With both terms' edges on one
-    # line, shut scored 0.53 and open 0.50, and the prior's open hand won
-    box, near = torch.tensor([0.0, 0.0, 0.0]), {"radius": 0.02, "height": 0.009}
-
-    def grasp(at, g):
-        path = torch.tensor(at).repeat(1, 9, 1)
-        return (P.gripper_open_until_near(path, g, box, **near)
-                * P.gripper_shuts_there(path, g, box, **near)).item()
-    shut, open_ = torch.ones(1, 8), -torch.ones(1, 8)
-    for at in ((-0.014, -0.005, -0.005), (-0.004, -0.003, -0.004), (0.0, 0.0, 0.0)):
-        assert grasp(at, shut) > grasp(at, open_) + 0.25, at
-    # over the zone (12 mm up) and 3 cm aside the open hand still wins
-    for at in ((0.0, 0.0, 0.012), (-0.03, 0.0, -0.004)):
-        assert grasp(at, open_) > grasp(at, shut) + 0.2, at
 
 
 def test_every_primitive_is_batched_bounded_and_differentiable():

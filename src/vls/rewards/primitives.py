@@ -272,15 +272,9 @@ def gripper_open_until_near(path: Tensor, grip: Tensor, p: Tensor, radius: float
     shut on moves with it). `keep=False` for a wide object's loose ball (its rim spots are
     `gripper_shuts_there`'s): having passed through it is not having been at a grasp spot, and
     bowls were grasped less often (LIBERO spatial and goal dev seeds 1020-1021: 4 pairs lost,
-    1 won). Action t is judged at the position it starts from, path[:, t]. With `height` the
-    cylinder's horizontal soft edge lies outside it (`_there`'s `outside`), so that closing is
-    free where `gripper_shuts_there` asks for it: with both terms' edges on one line (and the
-    height's edge half the zone) a hand 1.4 cm from a flat box's keypoint, 5 mm under it,
-    scored 0.53 shut against 0.50 open (0.72 at 4 mm from it), and the prior's open hand won
-    (LIBERO object, chocolate pudding, dev seed 1020: 16 chunks at the box, the close begun
-    and undone)."""
+    1 won). Action t is judged at the position it starts from, path[:, t]."""
     there = (1.0 - _far(path, p, radius, margin)) if height is None \
-        else _there(path, p, radius, height, margin, 0.0, outside=True)
+        else _there(path, p, radius, height, margin, 0.0)
     free = _since(there) if keep else there
     return 1.0 - ((1.0 - free) * torch.sigmoid(sharpness * grip)).mean(dim=1)  # [B]
 
@@ -296,21 +290,14 @@ def _since(there: Tensor) -> Tensor:
 
 
 def _there(path: Tensor, p: Tensor, radius: float, height: float, margin: float,
-           inner: float, axis: Tensor | None = None, outside: bool = False) -> Tensor:
+           inner: float, axis: Tensor | None = None) -> Tensor:
     """`[B, T]` soft indicator that action t starts (at path[:, t]) within `radius` of p
     horizontally, at least `inner` out (with an `axis`: measured along it, and within RIM_TOL of
-    its line: the rim's two sides along the axis), and within `height` of its height.
-    `outside` (where closing is left free): the horizontal soft edge (its half-value point)
-    one margin beyond the radius instead of on it, and the height's at most a quarter of the
-    zone, so that the zone itself is near 1 (a 9 mm zone with 4.5 mm edges counted a hand in
-    its middle, 5 mm under the keypoint, only 0.7 there)."""
+    its line: the rim's two sides along the axis), and within `height` of its height."""
     start = path[:, :-1] - p  # [B, T, 3]
     # the height's soft edge is at most half the zone: a 5 mm zone (a flat box's, `height`)
     # with 5 mm edges still counted a hand 12 mm up a fifth there
-    edge = min(margin, height / 4 if outside else height / 2)
-    level = torch.sigmoid((height - start[..., 2].abs()) / edge)
-    if outside:
-        radius = radius + margin
+    level = torch.sigmoid((height - start[..., 2].abs()) / min(margin, height / 2))
     if axis is None:
         flat, across = torch.linalg.vector_norm(start[..., :2], dim=-1), None
     else:
