@@ -332,8 +332,8 @@ def test_libero_steering_settings_reach_every_gradient_steered_method():
     for name in ("vls", "no-prior", "itps"):
         method = for_suite(get_method(name), "libero-spatial")
         assert method.controller.reward_steps == 8 and method.controller.lambda_max == 8.0
-    # libero-object's own ceiling (its policy pulls harder against a new instruction) reaches
-    # vls and its no-prior control alike: a steering gain is then measured at one strength
+    # libero-object's own ceiling (tuned on dev seeds, BENCHMARKS session 33) reaches vls and
+    # its no-prior control alike: a steering gain is then measured at one strength
     for name in ("vls", "no-prior"):
         assert for_suite(get_method(name), "libero-object").controller.lambda_max == 16.0
     assert for_suite(get_method("vls"), "tabletop").controller.reward_steps is None
