@@ -335,10 +335,8 @@ def test_libero_methods_read_the_fingers():
 
     m = for_suite(get_method("vls"), "libero-spatial")
     assert m.controller.finger_gap == (7, 8) and m.controller.grasp_distance == 0.09
-    # LIBERO's dev-tuned guidance (vls.envs.suites): its own ceiling (16 on spatial and object,
-    # 8 on goal), per-dimension gradients
+    # LIBERO's dev-tuned guidance (vls.envs.suites): its own ceiling, per-dimension gradients
     assert m.controller.lambda_max == 16.0 and m.steering.grad_norm == "unit-dim"
-    assert for_suite(get_method("vls"), "libero-goal").controller.lambda_max == 8.0
     assert m.controller.hold_gap == 0.0035  # a rim can hold the fingers only 4 mm apart
     assert m.controller.base_floor == 0.5  # guidance alive until the stage is done
     assert m.controller.patience == 3 and m.steering.grip_gain == 3.0

@@ -329,14 +329,10 @@ def test_libero_steering_settings_reach_every_gradient_steered_method():
 
     suite = get_suite("libero-spatial")
     assert suite.reward_steps == 8 and suite.closing_axis == (0.0, 1.0)
-    for name in ("vls", "no-prior", "itps"):
-        method = for_suite(get_method(name), "libero-goal")
-        assert method.controller.reward_steps == 8 and method.controller.lambda_max == 8.0
-    # libero-object's and libero-spatial's own ceiling (tuned on dev seeds, BENCHMARKS
-    # sessions 33-34) reaches vls and its no-prior control alike: a steering gain is then
-    # measured at one strength
-    for suite_name in ("libero-object", "libero-spatial"):
-        for name in ("vls", "no-prior"):
+    # the LIBERO suites' ceiling (tuned on dev seeds, BENCHMARKS sessions 33-35) reaches vls,
+    # its no-prior control and ITPS alike: a steering gain is then measured at one strength
+    for suite_name in ("libero-object", "libero-spatial", "libero-goal"):
+        for name in ("vls", "no-prior", "itps"):
             method = for_suite(get_method(name), suite_name)
             assert method.controller.lambda_max == 16.0 and method.controller.reward_steps == 8
     assert for_suite(get_method("vls"), "tabletop").controller.reward_steps is None

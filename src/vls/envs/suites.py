@@ -151,15 +151,16 @@ def get_suite(name: str) -> Suite:
         # has) escalates a stage that makes no progress sooner.
         # At the start pose the fingers close along world y (the left-right finger vector
         # (0.0005, -1.0), 2026-12-16): a bowl is held by the rim at +-y of its centre.
-        # libero-object and libero-spatial steer at lambda_max 16. Dev seeds 1020-1024, all
-        # ten tasks, vls at 8 against 16 (BENCHMARKS, sessions 33-34): object `task` 17/50
-        # and 35/50 (23 pairs won, 5 lost), `position` 37/50 and 41/50 (9 / 5); spatial
-        # `task` 19/50 and 28/50 (15 / 6), `position` 25/50 and 29/50 (10 / 6). Goal stays at
-        # 8: 26/50 and 28/50 under `position` (10 / 8), the plate's rim grasped off its spot.
+        # The LIBERO suites steer at lambda_max 16. Dev seeds, all ten tasks, vls at 8
+        # against 16 (BENCHMARKS, sessions 33-35): object `task` 17/50 and 35/50 (23 pairs
+        # won, 5 lost), `position` 37/50 and 41/50 (9 / 5), seeds 1020-1024; spatial `task`
+        # 19/50 and 28/50 (15 / 6), `position` 25/50 and 29/50 (10 / 6), seeds 1020-1024;
+        # goal `position` 45/100 and 61/100 (27 / 11), seeds 1020-1029 (at 1020-1024 alone
+        # 26/50 and 28/50, level, so the next five seeds were run before it was taken).
         return Suite(name, suite_tasks(name), LIBERO_OOD, partial(_libero_env, name),
                      step_m=0.05, eef_gain=0.22, finger_gap=(7, 8), grasp_distance=0.09,
                      drop_distance=0.14, hold_gap=0.0035, grad_norm="unit-dim",
-                     lambda_max=16.0 if name in ("libero-object", "libero-spatial") else 8.0,
+                     lambda_max=16.0,
                      reward_steps=8, closing_axis=(0.0, 1.0), base_floor=0.5,
                      grip_gain=3.0, patience=3,
                      # the robot's base at x = -0.66 faces +x; the agentview camera stands
