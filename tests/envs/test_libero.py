@@ -329,8 +329,9 @@ def test_libero_steering_settings_reach_every_gradient_steered_method():
 
     suite = get_suite("libero-spatial")
     assert suite.reward_steps == 8 and suite.closing_axis == (0.0, 1.0)
-    # the LIBERO suites' ceiling (tuned on dev seeds, BENCHMARKS sessions 33-35) reaches vls,
-    # its no-prior control and ITPS alike: a steering gain is then measured at one strength
+    # the LIBERO suites' ceiling (tuned on dev seeds, BENCHMARKS sessions 33-35) reaches vls
+    # and its no-prior control alike: a steering gain is then measured at one strength
+    # (ITPS's config carries it too, but its own runner, evaluation/itps.py, does not read it)
     for suite_name in ("libero-object", "libero-spatial", "libero-goal"):
         for name in ("vls", "no-prior", "itps"):
             method = for_suite(get_method(name), suite_name)
